@@ -1,0 +1,3 @@
+from usm_autonomy.cli.main import main
+
+raise SystemExit(main())
