@@ -11,6 +11,7 @@ import argparse
 import asyncio
 import importlib
 import importlib.util
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -127,13 +128,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(BaseException):
+    """SIGTERM arrived before the daemon installed its own handler (nothing to clean up)."""
+
+
+def _early_sigterm(signum: int, frame: object) -> None:
+    raise _Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    # Until the daemon's loop installs its handlers, SIGTERM ends start-up cleanly (exit 0).
+    signal.signal(signal.SIGTERM, _early_sigterm)
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
         rc: int = args.func(args)
     except KeyboardInterrupt:
         return 130
+    except _Terminated:
+        print("usm-autonomy: terminated during start-up", file=sys.stderr)
+        return 0
     return rc
 
 

@@ -60,9 +60,7 @@ class DaemonSection(Section):
         description="Log form: json lines with journald priorities, readable console, or auto "
         "(json under systemd).",
     )
-    workers: int = param(
-        2, unit="-", description="Threads in the CPU worker pool.", ge=1, le=32
-    )
+    workers: int = param(2, unit="-", description="Threads in the CPU worker pool.", ge=1, le=32)
 
 
 class ClockSection(Section):
@@ -199,9 +197,7 @@ class ImuSection(Section):
         unit="path",
         description="Serial device of the STIM300 (the simulator serves a pty instead).",
     )
-    baudrate: int = param(
-        921600, unit="baud", description="Serial line rate of the STIM300.", gt=0
-    )
+    baudrate: int = param(921600, unit="baud", description="Serial line rate of the STIM300.", gt=0)
     rate_hz: float = param(
         125.0, unit="Hz", description="IMU sample rate (datagram rate).", gt=0.0, le=2000.0
     )
@@ -239,9 +235,7 @@ class CameraSection(Section):
 
 
 class SyncBoardSection(Section):
-    host: str = param(
-        "127.0.0.1", unit="-", description="Sync-board IP address.", min_length=1
-    )
+    host: str = param("127.0.0.1", unit="-", description="Sync-board IP address.", min_length=1)
     port: int = param(5700, unit="-", description="Sync-board UDP port.", gt=0, le=65535)
     trigger_ratio: int = param(
         6,

@@ -272,8 +272,7 @@ class Bus:
         """Publish ``msg``; thread-safe (foreign threads are marshalled onto the loop)."""
         if not isinstance(msg, topic.msg_type):
             raise TypeError(
-                f"topic {topic.name!r} carries {topic.msg_type.__name__}, "
-                f"got {type(msg).__name__}"
+                f"topic {topic.name!r} carries {topic.msg_type.__name__}, got {type(msg).__name__}"
             )
         if threading.get_ident() == self._loop_thread:
             self._publish_local(topic, msg)

@@ -199,12 +199,11 @@ class Daemon:
             for core_node in nodes[:2]:  # loop-lag monitor and mission: up before boot
                 await core_node.configure()
                 self.supervisor.start(core_node)
-            if d.daemon.source == "sim" and not any(
-                n.name.startswith("sim") for n in nodes
-            ):
+            if d.daemon.source == "sim" and not any(n.name.startswith("sim") for n in nodes):
                 log.warning(
                     "source 'sim': the built-in simulator is not part of this build yet; "
-                    "running the core nodes only (%s)", ", ".join(n.name for n in nodes)
+                    "running the core nodes only (%s)",
+                    ", ".join(n.name for n in nodes),
                 )
             boot = loop.create_task(self._boot(nodes, t0), name="boot")
             waiters: list[asyncio.Task[object]] = [
@@ -212,9 +211,7 @@ class Daemon:
             ]
             if duration_s is not None:
                 waiters.append(
-                    loop.create_task(
-                        self.clock.sleep(int(duration_s * NS_PER_S)), name="duration"
-                    )
+                    loop.create_task(self.clock.sleep(int(duration_s * NS_PER_S)), name="duration")
                 )
             done, _ = await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
             if waiters[-1] in done and duration_s is not None:

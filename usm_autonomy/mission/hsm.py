@@ -173,8 +173,11 @@ class MissionStateMachine:
             known = {t for t, _, _ in TRANSITIONS}
             if trigger not in known:
                 res = TriggerResult(
-                    False, trigger, prev, prev, f"unknown trigger {trigger!r}; known: "
-                    + ", ".join(sorted(known))
+                    False,
+                    trigger,
+                    prev,
+                    prev,
+                    f"unknown trigger {trigger!r}; known: " + ", ".join(sorted(known)),
                 )
             elif trigger not in allowed:
                 res = TriggerResult(
@@ -200,8 +203,9 @@ class MissionStateMachine:
                 extra={"fields": {"previous": prev, "state": res.state, "trigger": trigger}},
             )
         else:
-            log.info("mission refused %s%s: %s", trigger, f" from {source}" if source else "",
-                     res.reason)
+            log.info(
+                "mission refused %s%s: %s", trigger, f" from {source}" if source else "", res.reason
+            )
         return res
 
     async def fire_event(self, source: str, name: str, reason: str = "") -> TriggerResult | None:
@@ -216,4 +220,18 @@ def mermaid_diagram() -> str:
     """Mermaid ``stateDiagram-v2`` of a fresh machine (for docs/mission-states.md)."""
     hsm = MissionStateMachine()
     text: str = hsm.machine.get_graph().draw(None)
+    # transitions emits a bare title as front matter, which is not valid YAML: drop it
+    if text.startswith("---"):
+        text = text.split("---", 2)[2].lstrip("\n")
     return text
+
+
+if __name__ == "__main__":  # regenerate docs/mission-states.md
+    print("# Mission state machine (generated)\n")
+    print("Regenerate with `python -m usm_autonomy.mission.hsm > docs/mission-states.md`;")
+    print(
+        "a test fails when this file is stale. Thesis figure 3.2, usm_autonomy/mission/hsm.py.\n"
+    )
+    print("```mermaid")
+    print(mermaid_diagram().strip())
+    print("```")
