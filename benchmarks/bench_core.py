@@ -130,9 +130,19 @@ def startup_to_idle(repeats: int = 5) -> list[float]:
     out = []
     for _ in range(repeats):
         p = subprocess.run(
-            [sys.executable, "-m", "usm_autonomy", "run", "--duration", "0.5",
-             "--log-format", "json"],
-            capture_output=True, text=True, check=True,
+            [
+                sys.executable,
+                "-m",
+                "usm_autonomy",
+                "run",
+                "--duration",
+                "0.5",
+                "--log-format",
+                "json",
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
         )
         m = re.search(r"daemon IDLE ([0-9.]+) s after start", p.stderr)
         assert m, p.stderr
@@ -157,18 +167,24 @@ def main() -> None:
     for name, topic in (("FIFO", fifo), ("latest", latest)):
         lat = asyncio.run(latency(topic))
         p50, p99 = np.percentile(lat, [50, 99])
-        print(f"bus latency {name:6s} publish->receive: p50 {p50:.4f} ms  p99 {p99:.4f} ms"
-              "  (target p99 <= 0.2 ms)")
+        print(
+            f"bus latency {name:6s} publish->receive: p50 {p50:.4f} ms  p99 {p99:.4f} ms"
+            "  (target p99 <= 0.2 ms)"
+        )
     lat = asyncio.run(latency_threaded(Topic("bench/thr", Stamp, Fifo(4096))))
     p50, p99 = np.percentile(lat, [50, 99])
     print(f"bus latency from a worker thread:      p50 {p50:.4f} ms  p99 {p99:.4f} ms")
     med, worst, windows = loop_lag_with_core_nodes()
-    print(f"loop lag p99 with core nodes (1 s windows over 10 s): median {med:.3f} ms, "
-          f"worst {worst:.3f} ms over {windows:.0f} windows  (target p99 <= 2 ms)")
+    print(
+        f"loop lag p99 with core nodes (1 s windows over 10 s): median {med:.3f} ms, "
+        f"worst {worst:.3f} ms over {windows:.0f} windows  (target p99 <= 2 ms)"
+    )
     os.sched_setaffinity(0, os.sched_getaffinity(0) | set(range(os.cpu_count() or 1)))
     st = startup_to_idle()
-    print(f"start-up of `usm-autonomy run` to IDLE: median {statistics.median(st):.2f} s, "
-          f"max {max(st):.2f} s over {len(st)} runs  (target <= 3 s)")
+    print(
+        f"start-up of `usm-autonomy run` to IDLE: median {statistics.median(st):.2f} s, "
+        f"max {max(st):.2f} s over {len(st)} runs  (target <= 3 s)"
+    )
     print(f"(repo {Path(__file__).resolve().parents[1]})")
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from usm_autonomy.config.loader import Config, load_config
 from usm_autonomy.core.clock import SimClock
-from usm_autonomy.core.node import Node, NodeContext, RestartPolicy
+from usm_autonomy.core.node import Node, RestartPolicy
 from usm_autonomy.core.topics import MISSION_STATE
 from usm_autonomy.mission import daemon as daemon_mod
 from usm_autonomy.mission.daemon import Daemon
@@ -129,7 +129,10 @@ async def test_state_changes_are_published(cfg: Config, factories) -> None:
 def test_cli_run_boots_to_idle_and_exits_zero(usm_cmd, cli_env) -> None:
     p = subprocess.run(
         [*usm_cmd, "run", "--duration", "1.5", "--log-format", "json"],
-        capture_output=True, text=True, env=cli_env, timeout=60,
+        capture_output=True,
+        text=True,
+        env=cli_env,
+        timeout=60,
     )
     assert p.returncode == 0, p.stderr
     assert '"state": "IDLE"' in p.stderr
@@ -141,7 +144,10 @@ def test_cli_run_boots_to_idle_and_exits_zero(usm_cmd, cli_env) -> None:
 def test_cli_sigterm_exits_cleanly(usm_cmd, cli_env, delay_s: float) -> None:
     p = subprocess.Popen(
         [*usm_cmd, "run", "--log-format", "json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cli_env,
     )
     time.sleep(delay_s)
     p.send_signal(signal.SIGTERM)
@@ -153,6 +159,11 @@ def test_cli_sigterm_exits_cleanly(usm_cmd, cli_env, delay_s: float) -> None:
 def test_cli_run_refuses_invalid_config(tmp_path: Path, usm_cmd, cli_env) -> None:
     bad = tmp_path / "daemon.toml"
     bad.write_text("[daemon]\nworkers = 0\n")
-    p = subprocess.run([*usm_cmd, "run", "--config", str(bad)], capture_output=True, text=True,
-                       env=cli_env, timeout=60)
+    p = subprocess.run(
+        [*usm_cmd, "run", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        env=cli_env,
+        timeout=60,
+    )
     assert p.returncode == 2 and "daemon.workers" in p.stderr
