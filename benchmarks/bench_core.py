@@ -126,6 +126,23 @@ def loop_lag_with_core_nodes(seconds: float = 10.0) -> tuple[float, float, float
     return (statistics.median(lags), max(lags), float(len(lags)))
 
 
+def bare_loop_lag(seconds: float = 5.0) -> tuple[float, float]:
+    """Lag of an empty loop on this machine right now: the floor the daemon cannot beat."""
+
+    async def go() -> list[float]:
+        lags = []
+        t_end = time.perf_counter() + seconds
+        while time.perf_counter() < t_end:
+            t0 = time.perf_counter()
+            await asyncio.sleep(0.01)
+            lags.append((time.perf_counter() - t0 - 0.01) * 1e3)
+        return lags
+
+    lags = asyncio.run(go())
+    p50, p99 = np.percentile(lags, [50, 99])
+    return float(p50), float(p99)
+
+
 def startup_to_idle(repeats: int = 5) -> list[float]:
     out = []
     for _ in range(repeats):
@@ -174,6 +191,8 @@ def main() -> None:
     lat = asyncio.run(latency_threaded(Topic("bench/thr", Stamp, Fifo(4096))))
     p50, p99 = np.percentile(lat, [50, 99])
     print(f"bus latency from a worker thread:      p50 {p50:.4f} ms  p99 {p99:.4f} ms")
+    b50, b99 = bare_loop_lag()
+    print(f"loop lag, bare asyncio loop (machine floor, 5 s): p50 {b50:.3f} ms p99 {b99:.3f} ms")
     med, worst, windows = loop_lag_with_core_nodes()
     print(
         f"loop lag p99 with core nodes (1 s windows over 10 s): median {med:.3f} ms, "
