@@ -22,6 +22,7 @@ __all__ = [
     "LoopLagSection",
     "SupervisorSection",
     "BootSection",
+    "ControlSection",
     "FilesSection",
     "DaemonFile",
     "VehicleFile",
@@ -117,6 +118,33 @@ class BootSection(Section):
     )
 
 
+class ControlSection(Section):
+    rate_hz: float = param(
+        100.0, unit="Hz", description="Control loop rate (guidance + CLIK).", gt=0.0, le=1000.0
+    )
+    law: Literal["los", "ilos"] = param(
+        "ilos",
+        unit="enum",
+        description="Base-link guidance: proportional LOS, or integral LOS that removes the "
+        "steady offset of a constant current.",
+    )
+    lookahead_m: float = param(
+        0.5, unit="m", description="Guidance look-ahead distance Delta (eq. 15.2).", gt=0.0
+    )
+    max_deviation_m: float = param(
+        0.5,
+        unit="m",
+        description="Allowed deviation from the path before the objective is unattainable.",
+        gt=0.0,
+    )
+    max_odometry_age_s: float = param(
+        0.2,
+        unit="s",
+        description="Odometry older than this stops the controller (stale input).",
+        gt=0.0,
+    )
+
+
 class FilesSection(Section):
     vehicle: str = param(
         "vehicle/usm_10link.toml",
@@ -141,6 +169,7 @@ class DaemonFile(Section):
     loop_lag: LoopLagSection = LoopLagSection()
     supervisor: SupervisorSection = SupervisorSection()
     boot: BootSection = BootSection()
+    control: ControlSection = ControlSection()
     files: FilesSection = FilesSection()
 
 
@@ -149,7 +178,7 @@ class VehicleFile(Section):
 
     name: str = param("usm_10link", unit="-", description="Vehicle model name.", min_length=1)
     link_lengths_m: list[PosFloat] = param(
-        [0.6] * 10,
+        [0.33] * 5 + [0.5] + [0.33] * 4,
         unit="m",
         description="Length of every link from the base (head) link to the tail.",
         min_length=2,
@@ -160,6 +189,13 @@ class VehicleFile(Section):
         unit="enum",
         description="Axis of each joint between consecutive links (len = links - 1).",
         min_length=1,
+    )
+    base_link: int = param(
+        5,
+        unit="-",
+        description="Index (counted from the head, 0-based) of the base link that carries the "
+        "body frame (remark 15.2.1).",
+        ge=0,
     )
     joint_limit_rad: float = param(
         0.52, unit="rad", description="Symmetric joint-angle limit |q_i| <= q_max.", gt=0.0, le=1.6
@@ -188,6 +224,8 @@ class VehicleFile(Section):
             raise ValueError(
                 f"joint_axes has {len(self.joint_axes)} entries but {n} links need {n - 1}"
             )
+        if self.base_link >= n:
+            raise ValueError(f"base_link {self.base_link} is not one of the {n} links")
         return self
 
 

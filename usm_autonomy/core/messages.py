@@ -30,6 +30,7 @@ __all__ = [
     "Goal",
     "Path",
     "VelocityCommand",
+    "JointState",
     "MissionState",
     "HealthLevel",
     "Health",
@@ -175,6 +176,18 @@ class VelocityCommand:
     twist_b: FloatArray  # (6,) [u, v, w, p, q, r] in m/s and rad/s
     joint_rates_rad_s: FloatArray  # (N_joints,)
     mode: str = "dp"
+
+
+@dataclass(frozen=True, slots=True)
+class JointState:
+    """Measured joint angles of the USM (magnetic encoders, section 3.1).
+
+    Ordered as the kinematics numbers them (``usm_autonomy.control.kinematics``): joint k sits
+    between link k and link k+1, link 0 being the tail.
+    """
+
+    t_ns: int
+    q_rad: FloatArray  # (N_joints,)
 
 
 @dataclass(frozen=True, slots=True)

@@ -24,6 +24,7 @@ __all__ = [
     "GOAL",
     "PATH",
     "CMD_VELOCITY",
+    "JOINTS",
     "MISSION_STATE",
     "HEALTH",
     "LOOP_LAG",
@@ -43,6 +44,7 @@ OCCUPANCY: Topic[m.OccupancyUpdate] = Topic("mapping/occupancy", m.OccupancyUpda
 GOAL: Topic[m.Goal] = Topic("planning/goal", m.Goal, Latest())
 PATH: Topic[m.Path] = Topic("planning/path", m.Path, Latest())
 CMD_VELOCITY: Topic[m.VelocityCommand] = Topic("control/command", m.VelocityCommand, Latest())
+JOINTS: Topic[m.JointState] = Topic("vehicle/joints", m.JointState, Latest())
 MISSION_STATE: Topic[m.MissionState] = Topic("mission/state", m.MissionState, Fifo(64))
 HEALTH: Topic[m.Health] = Topic("daemon/health", m.Health, Fifo(256))
 LOOP_LAG: Topic[m.LoopLag] = Topic("daemon/loop_lag", m.LoopLag, Latest())
@@ -61,6 +63,7 @@ ALL_TOPICS: tuple[Topic[Any], ...] = (
     GOAL,
     PATH,
     CMD_VELOCITY,
+    JOINTS,
     MISSION_STATE,
     HEALTH,
     LOOP_LAG,

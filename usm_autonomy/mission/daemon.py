@@ -39,8 +39,26 @@ BOOT_STEPS: list[tuple[str, str, str]] = [
 ]
 
 NodeFactory = Callable[[Config, NodeContext], list[Node]]
-#: Factories contributing nodes, by name; modules register theirs here (in import order).
+#: Extra factories contributing nodes, by name (tests and plug-ins register theirs here).
 NODE_FACTORIES: dict[str, NodeFactory] = {}
+
+#: The subsystems' own factories, imported only when the daemon builds its nodes:
+#: (name, "module:function", sources it runs with).
+BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
+)
+
+
+def _builtin(cfg: Config) -> dict[str, NodeFactory]:
+    import importlib
+
+    out: dict[str, NodeFactory] = {}
+    for name, target, sources in BUILTIN_FACTORIES:
+        if cfg.daemon.daemon.source not in sources:
+            continue
+        mod, fn = target.split(":")
+        out[name] = getattr(importlib.import_module(mod), fn)
+    return out
 
 
 class MissionNode(Node):
@@ -132,7 +150,7 @@ class Daemon:
         )
         self.mission = MissionNode(ctx, self.hsm)
         nodes: list[Node] = [self.looplag, self.mission]
-        for name, factory in NODE_FACTORIES.items():
+        for name, factory in {**_builtin(self.cfg), **NODE_FACTORIES}.items():
             made = factory(self.cfg, ctx)
             log.info("%s contributes nodes: %s", name, ", ".join(n.name for n in made) or "none")
             nodes.extend(made)
