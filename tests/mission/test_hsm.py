@@ -72,6 +72,7 @@ EXPECTED = {  # the figure-3.2 table written out by hand, independent of TRANSIT
         "collision_ahead": "DP",
         "objective_unattainable": "DP",
         "goal_reached": "DP",
+        "sensor_lost": "DP",
         "hold": "DP",
         "terminate": "IDLE",
         "abort": "ABORT",

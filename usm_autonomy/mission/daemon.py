@@ -45,6 +45,7 @@ NODE_FACTORIES: dict[str, NodeFactory] = {}
 #: The subsystems' own factories, imported only when the daemon builds its nodes:
 #: (name, "module:function", sources it runs with).
 BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("stim300", "usm_autonomy.drivers.stim300.driver:stim300_nodes", ("hardware",)),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
 )
 

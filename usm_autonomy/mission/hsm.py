@@ -60,6 +60,7 @@ TRANSITIONS: list[tuple[str, str, str]] = [
     ("collision_ahead", "MOVE", "DP"),
     ("objective_unattainable", "MOVE", "DP"),
     ("goal_reached", "MOVE", "DP"),
+    ("sensor_lost", "MOVE", "DP"),
     ("mission_complete", "DP", "IDLE"),
     ("terminate", "DP", "IDLE"),
     ("terminate", "MOVE", "IDLE"),
@@ -84,6 +85,9 @@ MODULE_EVENTS: dict[tuple[str, str], str] = {
     ("control", "goal_reached"): "goal_reached",
     ("mission", "complete"): "mission_complete",
     ("drivers", "leak"): "abort",
+    ("drivers", "imu_lost"): "sensor_lost",
+    ("drivers", "camera_lost"): "sensor_lost",
+    ("drivers", "syncboard_lost"): "sensor_lost",
     ("supervisor", "node_failed"): "fault",
 }
 
