@@ -49,3 +49,9 @@ def test_bad_input_exit_code_2(
 ) -> None:
     assert _run([*argv, "--out", str(tmp_path)]) == 2
     assert msg in capsys.readouterr().err
+
+
+def test_cli_case_names_match_the_scenarios() -> None:
+    from usm_autonomy.control import cli, scenarios
+
+    assert cli.CASES == scenarios.CASES

@@ -21,6 +21,8 @@ from usm_autonomy import __version__
 
 __all__ = ["main", "build_parser", "AREA_CLIS"]
 
+_T_IMPORT = time.perf_counter()  # start-up figures count from here (interpreter start excluded)
+
 #: Area CLI modules, each with ``register(subparsers)``; missing ones are skipped.
 AREA_CLIS: tuple[str, ...] = (
     "usm_autonomy.drivers.cli",
@@ -35,7 +37,7 @@ AREA_CLIS: tuple[str, ...] = (
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    t0 = time.perf_counter()
+    t0 = _T_IMPORT
     from usm_autonomy.config.loader import ConfigError, load_config
     from usm_autonomy.core.logsetup import configure_logging
     from usm_autonomy.mission.daemon import Daemon

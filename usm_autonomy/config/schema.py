@@ -15,6 +15,8 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from usm_autonomy.config.params import Section, param
+from usm_autonomy.mapping.config import MappingSection
+from usm_autonomy.planning.config import PlanningSection
 
 __all__ = [
     "DaemonSection",
@@ -170,6 +172,8 @@ class DaemonFile(Section):
     supervisor: SupervisorSection = SupervisorSection()
     boot: BootSection = BootSection()
     control: ControlSection = ControlSection()
+    mapping: MappingSection = MappingSection()
+    planning: PlanningSection = PlanningSection()
     files: FilesSection = FilesSection()
 
 

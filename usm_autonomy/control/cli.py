@@ -15,13 +15,17 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from usm_autonomy.control.law import ControlParams
-from usm_autonomy.control.metrics import format_metrics, path_errors
-from usm_autonomy.control.path import ROW_SCALARS, SplinePath
-from usm_autonomy.control.scenarios import CASES, SimulationResult, run_scenario
+if TYPE_CHECKING:  # the control modules pull in SciPy and Numba: import them when run
+    from usm_autonomy.control.law import ControlParams
+    from usm_autonomy.control.path import SplinePath
+    from usm_autonomy.control.scenarios import SimulationResult
+
+#: Case names of ``usm_autonomy.control.scenarios.CASES`` (a test keeps the two equal).
+CASES = ("line", "hairpin05", "hairpin033", "helix", "current")
 
 __all__ = ["SWEEPS", "apply_overrides", "handle_test", "plot_overview", "plot_sweep", "register"]
 
@@ -80,6 +84,9 @@ _SWEEP_HDR = (
 
 def handle_test(args: argparse.Namespace) -> int:
     """Handler of ``control test``; returns 0, or 2 for bad input (message on stderr)."""
+    from usm_autonomy.control.law import ControlParams
+    from usm_autonomy.control.metrics import format_metrics
+    from usm_autonomy.control.scenarios import run_scenario
     case = args.case
     if case not in CASES:
         print(f"unknown case {case!r}; choose one of {', '.join(CASES)}", file=sys.stderr)
@@ -161,6 +168,7 @@ _LINK_YAW = {"base": "yaw_base", "head": "yaw_head", "tail": "yaw_tail"}
 
 
 def _errors(path: SplinePath, pos: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, ...]:
+    from usm_autonomy.control.metrics import path_errors
     s, e = path_errors(path, pos)
     t = path.evaluate_many(s)[:, 1]
     az = np.arctan2(t[:, 1], t[:, 0])
@@ -172,6 +180,8 @@ def plot_overview(result: SimulationResult, out_path: Path) -> Path:
     """Write the overview figure of one run to ``out_path`` (PNG): plan view (or side view for
     3-D paths) with chain snapshots, curvature profile (fig. 15.11), commanded rates, and the
     cross-track, vertical and yaw errors of the base link and both tips."""
+    from usm_autonomy.control.metrics import path_errors
+    from usm_autonomy.control.path import ROW_SCALARS
     plt = _pyplot()
     sc, log = result.scenario, result.log
     path = sc.path

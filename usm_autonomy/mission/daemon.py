@@ -46,6 +46,7 @@ NODE_FACTORIES: dict[str, NodeFactory] = {}
 #: (name, "module:function", sources it runs with).
 BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("stim300", "usm_autonomy.drivers.stim300.driver:stim300_nodes", ("hardware",)),
+    ("planning", "usm_autonomy.planning.node:planning_nodes", ("sim", "hardware", "replay")),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
 )
 

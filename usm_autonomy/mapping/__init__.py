@@ -1,0 +1,1 @@
+"""Occupancy mapping: probabilistic voxel map, ray casting, distance field, map files."""

@@ -1,0 +1,1 @@
+"""Path planning: collision checking, OMPL sampling-based planning, smoothing, Voronoi."""
