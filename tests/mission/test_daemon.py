@@ -31,7 +31,7 @@ def factories():
 
 
 async def test_boots_to_idle_and_stops_after_duration(cfg: Config, factories) -> None:
-    d = Daemon(cfg, clock=SimClock(0))
+    d = Daemon(cfg, clock=SimClock(0), builtin_nodes=False)
     summary = await asyncio.wait_for(d.run(duration_s=0.5), 10)
     assert summary.exit_code == 0
     assert summary.states == ["BOOT_HARDWARE", "BOOT_SENSORS", "BOOT_SLAM", "BOOT_READY", "IDLE"]
@@ -58,7 +58,7 @@ class SlowSensor(Node):
 
 async def test_stop_during_boot_is_clean(cfg: Config, factories) -> None:
     factories["test"] = lambda c, ctx: [SlowSensor(ctx)]
-    d = Daemon(cfg, clock=SimClock(0))
+    d = Daemon(cfg, clock=SimClock(0), builtin_nodes=False)
     run = asyncio.create_task(d.run())
     for _ in range(200):
         await asyncio.sleep(0.01)
@@ -81,7 +81,7 @@ class Crashy(Node):
 
 async def test_failing_node_escalates_to_abort(cfg: Config, factories) -> None:
     factories["test"] = lambda c, ctx: [Crashy(ctx)]
-    d = Daemon(cfg, clock=SimClock(0))
+    d = Daemon(cfg, clock=SimClock(0), builtin_nodes=False)
     run = asyncio.create_task(d.run())
     for _ in range(300):
         await asyncio.sleep(0.01)
@@ -103,7 +103,7 @@ async def test_boot_step_failure_aborts_with_reason(cfg: Config, factories) -> N
             raise OSError("/dev/ttyUSB0: no such device")
 
     factories["test"] = lambda c, ctx: [BadDriver(ctx)]
-    d = Daemon(cfg, clock=SimClock(0))
+    d = Daemon(cfg, clock=SimClock(0), builtin_nodes=False)
     summary = await asyncio.wait_for(d.run(duration_s=0.3), 10)
     assert summary.states[-1] == "ABORT"
     failed = [r for r in d.hsm.history if r.trigger == "boot_failed"]
@@ -121,7 +121,9 @@ async def test_state_changes_are_published(cfg: Config, factories) -> None:
                 seen.append(m.state)
 
     factories["test"] = lambda c, ctx: [Watcher(ctx)]
-    await asyncio.wait_for(Daemon(cfg, clock=SimClock(0)).run(duration_s=0.5), 10)
+    await asyncio.wait_for(
+        Daemon(cfg, clock=SimClock(0), builtin_nodes=False).run(duration_s=0.5), 10
+    )
     # the watcher starts in the READY step, so it sees the final transition to IDLE
     assert seen[-1:] == ["IDLE"]
 

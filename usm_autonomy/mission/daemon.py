@@ -115,8 +115,11 @@ class RunSummary:
 class Daemon:
     """One daemon instance: ``await Daemon(cfg).run(duration_s)``."""
 
-    def __init__(self, cfg: Config, clock: Clock | None = None) -> None:
+    def __init__(
+        self, cfg: Config, clock: Clock | None = None, builtin_nodes: bool = True
+    ) -> None:
         self.cfg = cfg
+        self.builtin_nodes = builtin_nodes
         d = cfg.daemon
         if clock is None:
             clock = SimClock(0) if d.clock.kind == "sim" else RealClock()
@@ -152,7 +155,8 @@ class Daemon:
         )
         self.mission = MissionNode(ctx, self.hsm)
         nodes: list[Node] = [self.looplag, self.mission]
-        for name, factory in {**_builtin(self.cfg), **NODE_FACTORIES}.items():
+        builtin = _builtin(self.cfg) if self.builtin_nodes else {}
+        for name, factory in {**builtin, **NODE_FACTORIES}.items():
             made = factory(self.cfg, ctx)
             log.info("%s contributes nodes: %s", name, ", ".join(n.name for n in made) or "none")
             nodes.extend(made)
