@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from usm_autonomy.config.params import Section, param
+from usm_autonomy.drivers.syncboard.settings import SyncBoardClientSection
 from usm_autonomy.mapping.config import MappingSection
 from usm_autonomy.planning.config import PlanningSection
 
@@ -234,6 +235,12 @@ class VehicleFile(Section):
 
 
 class ImuSection(Section):
+    via: Literal["syncboard", "serial"] = param(
+        "syncboard",
+        unit="enum",
+        description="How the STIM300 stream reaches the host: through the sync board, which "
+        "stamps each datagram at its sync pulse (section 5.1.1), or directly on a serial port.",
+    )
     port: str = param(
         "/dev/ttyUSB0",
         unit="path",
@@ -286,6 +293,7 @@ class SyncBoardSection(Section):
         ge=1,
         le=1000,
     )
+    client: SyncBoardClientSection = SyncBoardClientSection()
 
 
 class SensorsFile(Section):

@@ -45,6 +45,7 @@ NODE_FACTORIES: dict[str, NodeFactory] = {}
 #: The subsystems' own factories, imported only when the daemon builds its nodes:
 #: (name, "module:function", sources it runs with).
 BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("syncboard", "usm_autonomy.drivers.syncboard.node:syncboard_nodes", ("hardware",)),
     ("stim300", "usm_autonomy.drivers.stim300.driver:stim300_nodes", ("hardware",)),
     ("planning", "usm_autonomy.planning.node:planning_nodes", ("sim", "hardware", "replay")),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),

@@ -563,6 +563,6 @@ class Stim300Node(Node):
 def stim300_nodes(cfg: Config, ctx: NodeContext) -> list[Node]:
     """``NODE_FACTORIES`` entry: the STIM300 node on ``sensors.imu.port`` when the daemon
     reads real sensors (``daemon.source = "hardware"``); none otherwise."""
-    if cfg.daemon.daemon.source != "hardware":
+    if cfg.daemon.daemon.source != "hardware" or cfg.sensors.imu.via != "serial":
         return []
     return [Stim300Node(ctx, cfg.sensors.imu, cfg.sensors.depth)]
