@@ -1,0 +1,54 @@
+"""Training pipeline pieces (needs the optional torch extra): assignment, loss, ONNX export."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+from usm_autonomy.perception.onnx_detector import OnnxDetector, make_grid  # noqa: E402
+from usm_autonomy.perception.training.model import STRIDES, PipeNet  # noqa: E402
+from usm_autonomy.perception.training.train import (  # noqa: E402
+    INPUT_HW,
+    assign_targets,
+    detection_loss,
+    export_onnx,
+)
+
+
+def test_assignment_picks_level_and_encodes_box() -> None:
+    cells, strides = make_grid(INPUT_HW, STRIDES)
+    boxes = np.array([[100.0, 100, 140, 130], [0, 50, 320, 200]])
+    obj, cls, tbox, gt = assign_targets(boxes, np.array([2, 0]), cells, strides)
+    pos = obj > 0
+    assert set(strides[pos & (cls == 2)]) == {8.0}  # 40 px box -> stride 8
+    assert set(strides[pos & (cls == 0)]) == {32.0}  # 320 px box -> stride 32
+    k = np.flatnonzero(pos & (cls == 2))[0]
+    s = strides[k]
+    cx = (cells[k, 0] + tbox[k, 0]) * s
+    assert cx == pytest.approx(120.0) and np.exp(tbox[k, 2]) * s == pytest.approx(40.0)
+
+
+def test_loss_backprops_and_export_follows_the_contract(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = PipeNet()
+    assert 0.5e6 < sum(p.numel() for p in model.parameters()) < 3e6
+    cells_np, strides_np = make_grid(INPUT_HW, STRIDES)
+    obj, cls, tbox, gt = assign_targets(np.array([[50.0, 60, 200, 120]]), np.array([0]),
+                                        cells_np, strides_np)
+    x = torch.rand(1, 3, *INPUT_HW)
+    pred = model(x)
+    assert pred.shape == (1, len(cells_np), 8)
+    loss = detection_loss(pred, *(torch.from_numpy(a)[None] for a in (obj, cls, tbox, gt)),
+                          torch.from_numpy(cells_np).float()[None],
+                          torch.from_numpy(strides_np).float()[None])
+    loss.backward()
+    assert torch.isfinite(loss) and model.head_out.weight.grad is not None
+    path = export_onnx(model, tmp_path / "m.onnx")
+    det = OnnxDetector(path)
+    assert det.input_hw == INPUT_HW and det.strides == STRIDES
+    assert len(det.detect(np.zeros((482, 644, 3), np.uint8))) == 0  # prior objectness 0.01

@@ -1,0 +1,204 @@
+"""Target assignment, loss, training loop and ONNX export of PipeNet.
+
+Assignment (FCOS-style centre sampling): each ground-truth box goes to the pyramid level whose
+size range holds its longer side (< 64 px: stride 8, < 160 px: 16, else 32, in network pixels)
+and to the cells of that level whose centre lies inside the box and within ``radius`` cells of
+the box centre; a cell claimed by two boxes keeps the smaller. Loss: BCE objectness on all
+cells, BCE class on positives, L1 on ``(tx, ty, tw, th)`` plus GIoU on the decoded boxes.
+Export: ONNX opset 17 with the static input ``(1, 3, H, W)`` and the contract's metadata.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from usm_autonomy.perception.boxes import letterbox
+from usm_autonomy.perception.detector import CLASS_NAMES
+from usm_autonomy.perception.onnx_detector import LAYOUT, make_grid
+from usm_autonomy.perception.training.data import Sample, degrade, drawn_sample, load_yolo_export
+from usm_autonomy.perception.training.model import STRIDES, PipeNet
+
+__all__ = ["assign_targets", "detection_loss", "to_batch", "train", "export_onnx", "main"]
+
+INPUT_HW = (256, 320)
+LEVEL_MAX_PX = (64.0, 160.0, math.inf)
+
+
+def assign_targets(boxes_net: np.ndarray, class_ids: np.ndarray, cells: np.ndarray,
+                   strides: np.ndarray, radius: float = 2.5) -> tuple[np.ndarray, ...]:
+    """Per-cell objectness (A,), class (A,), raw box targets (A, 4) and GT boxes (A, 4)."""
+    n = len(cells)
+    obj = np.zeros(n, np.float32)
+    cls = np.zeros(n, np.int64)
+    tbox = np.zeros((n, 4), np.float32)
+    gt = np.zeros((n, 4), np.float32)
+    area_best = np.full(n, np.inf)
+    level_of = np.zeros(n, np.int64)
+    for k, s in enumerate(STRIDES):
+        level_of[strides == s] = k
+    for b, c in zip(boxes_net, class_ids, strict=True):
+        w, h = b[2] - b[0], b[3] - b[1]
+        if w < 2 or h < 2:
+            continue
+        side = max(w, h)
+        lvl = next(k for k, hi in enumerate(LEVEL_MAX_PX) if side < hi)
+        sel = level_of == lvl
+        s = float(STRIDES[lvl])
+        centre = np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2])
+        pc = cells * strides[:, None]
+        inside = (pc[:, 0] > b[0]) & (pc[:, 0] < b[2]) & (pc[:, 1] > b[1]) & (pc[:, 1] < b[3])
+        near = np.all(np.abs(pc - centre) <= radius * s, axis=1)
+        pos = sel & inside & near & (w * h < area_best)
+        if not np.any(pos) and np.any(sel):  # tiny box: its nearest cell of the level
+            d = np.where(sel, np.linalg.norm(pc - centre, axis=1), np.inf)
+            pos = np.zeros(n, bool)
+            pos[int(np.argmin(d))] = True
+        obj[pos] = 1.0
+        cls[pos] = c
+        area_best[pos] = w * h
+        tbox[pos, 0] = centre[0] / s - cells[pos, 0]
+        tbox[pos, 1] = centre[1] / s - cells[pos, 1]
+        tbox[pos, 2] = math.log(w / s)
+        tbox[pos, 3] = math.log(h / s)
+        gt[pos] = b
+    return obj, cls, tbox, gt
+
+
+def _giou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    x1 = torch.maximum(a[:, 0], b[:, 0])
+    y1 = torch.maximum(a[:, 1], b[:, 1])
+    x2 = torch.minimum(a[:, 2], b[:, 2])
+    y2 = torch.minimum(a[:, 3], b[:, 3])
+    inter = (x2 - x1).clamp(min=0) * (y2 - y1).clamp(min=0)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a + area_b - inter + 1e-7
+    cw = torch.maximum(a[:, 2], b[:, 2]) - torch.minimum(a[:, 0], b[:, 0])
+    ch = torch.maximum(a[:, 3], b[:, 3]) - torch.minimum(a[:, 1], b[:, 1])
+    hull = cw * ch + 1e-7
+    return inter / union - (hull - union) / hull
+
+
+def detection_loss(pred: torch.Tensor, obj: torch.Tensor, cls: torch.Tensor, tbox: torch.Tensor,
+                   gt: torch.Tensor, cells: torch.Tensor, strides: torch.Tensor) -> torch.Tensor:
+    """Objectness BCE + positives' class BCE + L1 + (1 - GIoU)."""
+    bce = nn.functional.binary_cross_entropy_with_logits
+    l_obj = bce(pred[..., 4], obj, reduction="sum")
+    pos = obj > 0.5
+    n_pos = max(1.0, float(pos.sum()))
+    if not torch.any(pos):
+        return l_obj / n_pos
+    pp = pred[pos]
+    onehot = nn.functional.one_hot(cls[pos], pp.shape[1] - 5).float()
+    l_cls = bce(pp[:, 5:], onehot, reduction="sum")
+    l_l1 = torch.abs(pp[:, :4] - tbox[pos]).sum()
+    c = cells.expand(pred.shape[0], -1, -1)[pos]
+    s = strides.expand(pred.shape[0], -1)[pos][:, None]
+    cxy = (c + pp[:, 0:2]) * s
+    wh = torch.exp(pp[:, 2:4].clamp(-6, 6)) * s
+    box = torch.cat([cxy - wh / 2, cxy + wh / 2], dim=1)
+    l_giou = (1.0 - _giou(box, gt[pos])).sum()
+    return (l_obj + l_cls + 0.5 * l_l1 + 2.0 * l_giou) / n_pos
+
+
+def to_batch(samples: list[Sample], rng: np.random.Generator, cells: np.ndarray,
+             strides: np.ndarray, augment: bool = True) -> tuple[torch.Tensor, ...]:
+    """Letterboxed image tensor and per-cell targets for a list of samples."""
+    xs, targets = [], []
+    for smp in samples:
+        img, boxes = smp.image_bgr, smp.boxes_px.copy()
+        if augment:
+            img = degrade(img, rng)
+            if rng.random() < 0.5:
+                img = img[:, ::-1]
+                boxes[:, [0, 2]] = img.shape[1] - boxes[:, [2, 0]]
+        boxed, lb = letterbox(np.ascontiguousarray(img), INPUT_HW)
+        xs.append(boxed[:, :, ::-1].transpose(2, 0, 1).astype(np.float32) / 255.0)
+        targets.append(assign_targets(lb.to_network(boxes), smp.class_ids, cells, strides))
+    x = torch.from_numpy(np.stack(xs))
+    return (x,) + tuple(torch.from_numpy(np.stack(t)) for t in zip(*targets, strict=True))
+
+
+def train(samples: list[Sample], minutes: float, seed: int = 0, batch: int = 16,
+          lr: float = 2e-3, drawn_fraction: float = 0.3, log: bool = True) -> PipeNet:
+    """Train PipeNet for a wall-clock budget (AdamW, cosine learning rate)."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    cells_np, strides_np = make_grid(INPUT_HW, STRIDES)
+    cells = torch.from_numpy(cells_np).float()[None]
+    strides = torch.from_numpy(strides_np).float()[None]
+    model = PipeNet(len(CLASS_NAMES))
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    t0 = time.monotonic()
+    budget = minutes * 60.0
+    step = 0
+    model.train()
+    while (elapsed := time.monotonic() - t0) < budget:
+        for g in opt.param_groups:
+            g["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * elapsed / budget))
+        picks = [drawn_sample(rng) if (not samples or rng.random() < drawn_fraction)
+                 else samples[int(rng.integers(len(samples)))] for _ in range(batch)]
+        x, obj, cls, tbox, gt = to_batch(picks, rng, cells_np, strides_np)
+        loss = detection_loss(model(x), obj, cls, tbox, gt, cells, strides)
+        opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+        step += 1
+        if log and step % 20 == 0:
+            print(f"step {step} t={elapsed:.0f}s loss={loss.item():.3f}", flush=True)
+    model.eval()
+    return model
+
+
+def export_onnx(model: PipeNet, path: str | Path, meta: dict[str, str] | None = None) -> Path:
+    """Export with a static (1, 3, H, W) input, opset 17, and the contract metadata."""
+    import onnx
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    x = torch.zeros(1, 3, *INPUT_HW)
+    with warnings.catch_warnings():  # the TorchScript exporter is deprecated, still exact
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(model.eval(), (x,), str(path), input_names=["images"],
+                          output_names=["pred"], opset_version=17, dynamo=False)
+    m = onnx.load(str(path))
+    props = {"usm_layout": LAYOUT, "usm_strides": ",".join(map(str, STRIDES)),
+             "usm_classes": ",".join(CLASS_NAMES), **(meta or {})}
+    for k, v in props.items():
+        m.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+    onnx.save(m, str(path))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="train PipeNet and export ONNX")
+    ap.add_argument("--sim", action="append", default=[], help="sim export folder (repeatable)")
+    ap.add_argument("--sim-rgb", action="store_true", help="sim PNGs hold RGB, not BGR")
+    ap.add_argument("--minutes", type=float, default=5.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", required=True, help="output .onnx")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    samples = [s for root in args.sim for s in load_yolo_export(root, args.sim_rgb)]
+    print(f"{len(samples)} simulator samples", flush=True)
+    model = train(samples, args.minutes, args.seed)
+    meta = {"usm_train": json.dumps({"seed": args.seed, "minutes": args.minutes,
+                                     "sim_samples": len(samples), "sim_roots": args.sim})}
+    export_onnx(model, args.out, meta)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
