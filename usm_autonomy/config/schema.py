@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from usm_autonomy.config.params import Section, param
+from usm_autonomy.drivers.gige.config import GigESection
 from usm_autonomy.drivers.syncboard.settings import SyncBoardClientSection
 from usm_autonomy.mapping.config import MappingSection
 from usm_autonomy.planning.config import PlanningSection
@@ -301,6 +302,7 @@ class SensorsFile(Section):
     depth: DepthSection = DepthSection()
     camera: CameraSection = CameraSection()
     syncboard: SyncBoardSection = SyncBoardSection()
+    gige: GigESection = GigESection()
 
 
 class MissionFile(Section):
