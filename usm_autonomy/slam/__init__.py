@@ -1,0 +1,1 @@
+"""Stereo-visual-inertial odometry: evaluation tools, IMU preintegration, front end, odometry."""

@@ -1,0 +1,209 @@
+"""Offline odometry over an EuRoC ASL folder: read, rectify, track, write a TUM trajectory.
+
+Reads ``mav0/cam0``, ``mav0/cam1`` (``data.csv`` + PNGs, ``sensor.yaml`` with ``T_BS``,
+pinhole intrinsics and radial-tangential distortion) and ``mav0/imu0/data.csv``. The
+trajectory written is the body (IMU) pose in the odometry's map frame, one line per tracked
+frame; the summary gives frame counts, state counts and per-frame timing.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from usm_autonomy.core.geometry import rot_to_quat
+from usm_autonomy.core.messages import SlamStatus
+from usm_autonomy.slam.frontend import FrontendConfig, StereoRectifier
+from usm_autonomy.slam.odometry import OdometryConfig, StereoCamera, StereoOdometry
+from usm_autonomy.slam.trajectory_io import Trajectory, write_tum
+
+__all__ = [
+    "RunnerError",
+    "EurocCamera",
+    "RunSummary",
+    "read_camera_yaml",
+    "read_csv_ns",
+    "run_euroc",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class RunnerError(ValueError):
+    """A dataset folder that cannot be read."""
+
+
+@dataclass(frozen=True)
+class EurocCamera:
+    """One camera's ``sensor.yaml``: ``T_BS`` (body <- sensor), intrinsics, distortion, size."""
+
+    T_bs: FloatArray
+    K: FloatArray
+    dist: FloatArray
+    size_wh: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What ``slam run`` prints."""
+
+    frames: int
+    tracked: int
+    lost: int
+    keyframes: int
+    mean_ms: float
+    p99_ms: float
+    out: Path
+
+    def __str__(self) -> str:
+        return (
+            f"frames {self.frames}, tracked {self.tracked}, lost {self.lost}, keyframes "
+            f"{self.keyframes}\nper-frame time: mean {self.mean_ms:.1f} ms, p99 "
+            f"{self.p99_ms:.1f} ms\ntrajectory: {self.out}"
+        )
+
+
+def _list_after(text: str, key: str, path: Path) -> list[float]:
+    m = re.search(rf"^\s*{key}\s*:\s*\[([^\]]*)\]", text, re.MULTILINE)
+    if m is None:
+        raise RunnerError(f"{path}: no '{key}: [...]'")
+    try:
+        return [float(v) for v in m.group(1).replace("\n", " ").split(",") if v.strip()]
+    except ValueError as exc:
+        raise RunnerError(f"{path}: bad number in '{key}' ({exc})") from None
+
+
+def read_camera_yaml(path: Path) -> EurocCamera:
+    """Parse an EuRoC camera ``sensor.yaml`` (the subset every EuRoC-style file has)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RunnerError(f"cannot read {path} ({exc})") from None
+    m = re.search(r"T_BS\s*:.*?data\s*:\s*\[([^\]]*)\]", text, re.DOTALL)
+    if m is None:
+        raise RunnerError(f"{path}: no T_BS data")
+    vals = [float(v) for v in m.group(1).replace("\n", " ").split(",") if v.strip()]
+    if len(vals) != 16:
+        raise RunnerError(f"{path}: T_BS needs 16 values, got {len(vals)}")
+    fx, fy, cx, cy = _list_after(text, "intrinsics", path)
+    dist = _list_after(text, "distortion_coefficients", path)
+    w, h = (int(v) for v in _list_after(text, "resolution", path))
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return EurocCamera(np.array(vals).reshape(4, 4), K, np.array(dist), (w, h))
+
+
+def read_csv_ns(path: Path, n_cols: int) -> tuple[npt.NDArray[np.int64], list[list[str]]]:
+    """Timestamps and remaining fields of an EuRoC CSV (comment lines skipped)."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise RunnerError(f"cannot read {path} ({exc})") from None
+    t: list[int] = []
+    rows: list[list[str]] = []
+    for k, raw in enumerate(lines, start=1):
+        s = raw.strip()
+        if not s or s.startswith("#"):
+            continue
+        f = [x.strip() for x in s.split(",")]
+        if len(f) < n_cols:
+            raise RunnerError(f"{path}:{k}: expected {n_cols} columns, got {len(f)}")
+        try:
+            t.append(int(f[0]))
+        except ValueError:
+            raise RunnerError(f"{path}:{k}: bad timestamp {f[0]!r}") from None
+        rows.append(f[1:])
+    return np.asarray(t, dtype=np.int64), rows
+
+
+def _mav(root: Path) -> Path:
+    for cand in (root / "mav0", root):
+        if (cand / "cam0" / "data.csv").is_file():
+            return cand
+    raise RunnerError(f"{root}: not an EuRoC ASL folder (no mav0/cam0/data.csv)")
+
+
+def run_euroc(
+    root: Path, out: Path, mode: str = "stereo_inertial", max_frames: int = 0, n_features: int = 200
+) -> RunSummary:
+    """Run the odometry over a sequence and write the body trajectory (TUM) to ``out``."""
+    import cv2
+
+    mav = _mav(root)
+    c0 = read_camera_yaml(mav / "cam0" / "sensor.yaml")
+    c1 = read_camera_yaml(mav / "cam1" / "sensor.yaml")
+    T_c1c0 = np.linalg.inv(c1.T_bs) @ c0.T_bs
+    rect = StereoRectifier(c0.K, c0.dist, c1.K, c1.dist, T_c1c0[:3, :3], T_c1c0[:3, 3], c0.size_wh)
+    R_b_rect = c0.T_bs[:3, :3] @ rect.R_rect0.T
+    cam = StereoCamera(
+        rect.fx,
+        rect.fy,
+        rect.cx,
+        rect.cy,
+        rect.baseline_m,
+        c0.size_wh[0],
+        c0.size_wh[1],
+        R_b_rect,
+        c0.T_bs[:3, 3].copy(),
+    )
+    t_l, rows_l = read_csv_ns(mav / "cam0" / "data.csv", 2)
+    t_r, rows_r = read_csv_ns(mav / "cam1" / "data.csv", 2)
+    right_by_t = {int(t): r[0] for t, r in zip(t_r, rows_r, strict=True)}
+    imu_t = np.zeros(0, dtype=np.int64)
+    imu = np.zeros((0, 6))
+    if mode == "stereo_inertial":
+        if not (mav / "imu0" / "data.csv").is_file():
+            raise RunnerError(f"{mav}: stereo_inertial needs imu0/data.csv")
+        imu_t, imu_rows = read_csv_ns(mav / "imu0" / "data.csv", 7)
+        imu = np.array([[float(v) for v in r[:6]] for r in imu_rows]).reshape(-1, 6)
+    odo = StereoOdometry(
+        cam,
+        OdometryConfig(
+            mode=mode,  # type: ignore[arg-type]
+            frontend=FrontendConfig(n_features=n_features),
+        ),
+    )
+    k_imu = 0
+    times: list[float] = []
+    poses: list[tuple[float, FloatArray, FloatArray]] = []
+    lost = 0
+    n = len(t_l) if max_frames <= 0 else min(max_frames, len(t_l))
+    for k in range(n):
+        t_ns = int(t_l[k])
+        left = cv2.imread(str(mav / "cam0" / "data" / rows_l[k][0]), cv2.IMREAD_GRAYSCALE)
+        if left is None:
+            continue
+        rname = right_by_t.get(t_ns)
+        right = (
+            cv2.imread(str(mav / "cam1" / "data" / rname), cv2.IMREAD_GRAYSCALE) if rname else None
+        )
+        while k_imu < len(imu_t) and imu_t[k_imu] <= t_ns:
+            odo.add_imu(int(imu_t[k_imu]), imu[k_imu, :3], imu[k_imu, 3:])
+            k_imu += 1
+        t0 = time.perf_counter()
+        if right is not None:
+            left, right = rect.rectify(left, right)
+        elif not rect.identity:
+            left = cv2.remap(left, *rect.map0, cv2.INTER_LINEAR)
+        res = odo.process(t_ns, left, right)
+        times.append(1e3 * (time.perf_counter() - t0))
+        if res.status is SlamStatus.LOST:
+            lost += 1
+        elif res.status in (SlamStatus.TRACKING, SlamStatus.INITIALISING):
+            poses.append((t_ns * 1e-9, res.p_mb, rot_to_quat(res.R_mb)))
+    if not poses:
+        raise RunnerError(f"{root}: no frame was tracked")
+    traj = Trajectory(
+        np.array([p[0] for p in poses]),
+        np.array([p[1] for p in poses]),
+        np.array([p[2] for p in poses]),
+    )
+    write_tum(out, traj)
+    ta = np.array(times)
+    return RunSummary(
+        n, len(poses), lost, odo.n_keyframes, float(ta.mean()), float(np.percentile(ta, 99)), out
+    )
