@@ -1,3 +1,4 @@
 from usm_autonomy.cli.main import main
 
-raise SystemExit(main())
+if __name__ == "__main__":  # guard: spawned worker processes re-import the main module
+    raise SystemExit(main())

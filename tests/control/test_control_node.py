@@ -79,3 +79,32 @@ async def test_infeasible_path_is_refused_as_objective_unattainable() -> None:
     unatt = [e for e in events if e.name == "objective_unattainable"]
     assert unatt and "curvature" in unatt[0].reason
     assert node.law.mode.value == "dp_full_body"
+
+
+async def test_stale_odometry_stops_then_fresh_odometry_resumes() -> None:
+    from usm_autonomy.control.modes import ControlMode
+
+    cfg = load_config(REPO / "configs" / "daemon.toml")
+    clock = SimClock(0)
+    ctx = NodeContext(Bus(), clock, WorkerPool(1))
+    (node,) = control_nodes(cfg, ctx)
+    n = node.law.geometry.n_joints
+    task = asyncio.create_task(node.run())
+    await asyncio.sleep(0)
+
+    def pose(t_ns: int) -> None:
+        ctx.bus.publish(
+            ODOMETRY,
+            Odometry(t_ns, "ned", np.array([0.0, 0.0, 2.0]), np.array([1.0, 0, 0, 0]), np.zeros(3)),
+        )
+        ctx.bus.publish(JOINTS, JointState(t_ns, np.zeros(n)))
+
+    pose(0)
+    await clock.run(rate=None, until_ns=1_000_000_000)  # no new pose for 1 s: stale
+    assert node.law.mode is ControlMode.STOPPING
+    pose(clock.now_ns())
+    await clock.run(rate=None, until_ns=1_050_000_000)
+    assert node.law.mode is ControlMode.DP_FULL_BODY
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+    ctx.workers.shutdown()

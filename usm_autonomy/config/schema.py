@@ -329,6 +329,27 @@ class MissionFile(Section):
     autostart: bool = param(
         False, unit="-", description="Start the mission as soon as the daemon is IDLE."
     )
+    exit_when_done: bool = param(
+        False,
+        unit="-",
+        description="Stop the daemon once the mission is complete (for batch runs).",
+    )
+    perception: Literal["perfect", "detector"] = param(
+        "perfect",
+        unit="enum",
+        description="Map input in simulation: the simulator's ground-truth cloud (the "
+        "thesis's idealised 7 m sonar map), or the onboard perception.",
+    )
+    transit_altitude_m: float = param(
+        4.0, unit="m", description="Altitude above the seabed between objects.", gt=0.5, le=50.0
+    )
+    pipe_altitude_m: float = param(
+        2.0,
+        unit="m",
+        description="Stand-off above the seabed while following the pipe.",
+        gt=0.5,
+        le=20.0,
+    )
 
 
 FILE_KINDS: dict[str, type[Section]] = {

@@ -63,6 +63,7 @@ class ControlNode(Node):
         super().__init__(ctx)
         self.law = ControlLaw(geometry, params)
         self.period_ns = int(round(NS_PER_S / rate_hz))
+        self.max_age_ns = int(params.max_odometry_age_s * NS_PER_S)
         self.steps = 0
         self.missed_deadlines = 0
         self.step_wall_s: list[float] = []
@@ -111,6 +112,18 @@ class ControlNode(Node):
             odo = odo_sub.poll() or odo
             joints = joint_sub.poll() or joints
             now = clock.now_ns()
+            if (
+                odo is not None
+                and self.law.mode is ControlMode.STOPPING
+                and self.law.outcome is Outcome.STALE_ODOMETRY
+                and now - odo.t_ns <= self.max_age_ns
+            ):
+                # fresh odometry again: hold where we are (DP), or resume the path in MOVE
+                self.log.info("odometry fresh again: leaving STOPPING")
+                if self._mission_state == "MOVE" and path is not None:
+                    self._follow(path.waypoints_ned, path.path_id)
+                else:
+                    self.law.hold()
             if odo is not None and joints is not None:
                 w0 = time.perf_counter()
                 out = self.law.step(

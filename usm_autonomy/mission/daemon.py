@@ -140,6 +140,10 @@ class Daemon:
             log.info("stop requested%s", f": {reason}" if reason else "")
             self.stop_event.set()
 
+    def _stop_when_complete(self, previous: str, state: str, trigger: str) -> None:
+        if state == "IDLE" and trigger == "mission_complete":
+            self.request_stop("mission complete")
+
     async def _escalate(self, node: Node, exc: BaseException) -> None:
         assert self.bus is not None
         self.bus.publish(
@@ -156,6 +160,8 @@ class Daemon:
             warn_p99_ms=d.loop_lag.warn_p99_ms,
         )
         self.mission = MissionNode(ctx, self.hsm)
+        if self.cfg.mission.exit_when_done:
+            self.hsm.add_listener(self._stop_when_complete)
         nodes: list[Node] = [self.looplag, self.mission]
         builtin = _builtin(self.cfg) if self.builtin_nodes else {}
         for name, factory in {**builtin, **NODE_FACTORIES}.items():

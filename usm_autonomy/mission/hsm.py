@@ -83,6 +83,7 @@ MODULE_EVENTS: dict[tuple[str, str], str] = {
     ("planning", "collision_ahead"): "collision_ahead",
     ("control", "objective_unattainable"): "objective_unattainable",
     ("control", "goal_reached"): "goal_reached",
+    ("mission", "start"): "start_mission",
     ("mission", "complete"): "mission_complete",
     ("drivers", "leak"): "abort",
     ("drivers", "imu_lost"): "sensor_lost",

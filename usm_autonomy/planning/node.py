@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -48,6 +49,7 @@ class PlanningNode(Node):
 
     name = "planning"
     boot_step = "ready"
+    ESCAPE_MAX_M = 3.0  # farthest start-escape to the nearest valid position
 
     def __init__(
         self,
@@ -151,7 +153,20 @@ class PlanningNode(Node):
         async with self._lock:
             field = self.snapshot()
         try:
-            res = await self.executor.plan(field, job)
+            try:
+                res = await self.executor.plan(field, job)
+            except PlanningError as exc:
+                # The vehicle itself sits inside the safety margin (e.g. just left the dock):
+                # plan from the nearest valid position; the controller's approach phase
+                # brings the vehicle onto the path's start (a prepended corner would break C2).
+                alt = exc.alternative_m
+                if (exc.code != "in_collision" or alt is None or not str(exc).startswith("start")
+                        or float(np.linalg.norm(alt - self.position)) > self.ESCAPE_MAX_M):
+                    raise
+                self.log.info("start inside the safety margin: escaping to %s first",
+                              np.round(alt, 2).tolist())
+                job = replace(job, start_m=tuple(float(v) for v in alt))  # type: ignore[arg-type]
+                res = await self.executor.plan(field, job)
         except PlanningError as exc:
             self.monitor = None
             alt = (
@@ -168,12 +183,13 @@ class PlanningNode(Node):
             self._event("plan_failed", f"no feasible path: {res.reason}")
             return res
         self.path_id += 1
+        knots = res.knots_m.copy()
         self.ctx.bus.publish(
             PATH,
             Path(
                 self.ctx.clock.now_ns(),
                 self.path_id,
-                res.knots_m.copy(),
+                knots,
                 self.params.waypoint_speed_m_s,
             ),
         )
