@@ -12,6 +12,7 @@ APT_PACKAGES=(
   gcc-arm-none-eabi     # firmware cross-build for the Teensy 3.2 (Cortex-M4)
   aravis-tools          # arv-fake-gv-camera: a real GigE Vision peer for tests
   systemd               # systemd-analyze verify of the unit file
+  openssl               # scripts/make_test_ca.sh (mTLS test certificates)
 )
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

@@ -17,6 +17,7 @@ from pydantic import Field, model_validator
 from usm_autonomy.config.params import Section, param
 from usm_autonomy.drivers.gige.config import GigESection
 from usm_autonomy.drivers.syncboard.settings import SyncBoardClientSection
+from usm_autonomy.io.settings import IoSection
 from usm_autonomy.mapping.config import MappingSection
 from usm_autonomy.planning.config import PlanningSection
 
@@ -176,6 +177,7 @@ class DaemonFile(Section):
     control: ControlSection = ControlSection()
     mapping: MappingSection = MappingSection()
     planning: PlanningSection = PlanningSection()
+    io: IoSection = IoSection()
     files: FilesSection = FilesSection()
 
 

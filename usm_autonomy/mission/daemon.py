@@ -163,6 +163,10 @@ class Daemon:
         if self.cfg.mission.exit_when_done:
             self.hsm.add_listener(self._stop_when_complete)
         nodes: list[Node] = [self.looplag, self.mission]
+        if self.builtin_nodes:  # Zenoh bridge, commands, recorder, systemd (need the HSM)
+            from usm_autonomy.io import io_nodes
+
+            nodes.extend(io_nodes(self.cfg, ctx, self.hsm))
         builtin = _builtin(self.cfg) if self.builtin_nodes else {}
         for name, factory in {**builtin, **NODE_FACTORIES}.items():
             made = factory(self.cfg, ctx)
