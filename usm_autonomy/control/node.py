@@ -12,6 +12,7 @@ after the next tick's deadline counts as a missed deadline.
 from __future__ import annotations
 
 import time
+from collections import deque
 
 import numpy as np
 
@@ -66,7 +67,7 @@ class ControlNode(Node):
         self.max_age_ns = int(params.max_odometry_age_s * NS_PER_S)
         self.steps = 0
         self.missed_deadlines = 0
-        self.step_wall_s: list[float] = []
+        self.step_wall_s: deque[float] = deque(maxlen=60_000)  # last 10 min at 100 Hz
         self._mission_state = "BOOT"
         self._path_id: int | None = None
         self._reported: Outcome = Outcome.NONE
@@ -145,6 +146,19 @@ class ControlNode(Node):
                 self.missed_deadlines += 1
                 next_ns = clock.now_ns() + self.period_ns
             await clock.sleep_until(next_ns)
+
+    async def stop(self) -> None:
+        if self.step_wall_s:
+            w = np.asarray(self.step_wall_s) * 1e3
+            self.log.info(
+                "control: %d steps at %.0f Hz, %d missed deadlines, step time mean %.3f ms, "
+                "p99 %.3f ms",
+                self.steps,
+                NS_PER_S / self.period_ns,
+                self.missed_deadlines,
+                float(w.mean()),
+                float(np.percentile(w, 99)),
+            )
 
     def _check_outcome(self, mode: ControlMode) -> None:
         outcome = self.law.outcome

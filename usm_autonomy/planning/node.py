@@ -49,7 +49,7 @@ class PlanningNode(Node):
 
     name = "planning"
     boot_step = "ready"
-    ESCAPE_MAX_M = 3.0  # farthest start-escape to the nearest valid position
+    ADJUST_MAX_M = 3.0  # farthest move of a start/goal to the nearest valid position
 
     def __init__(
         self,
@@ -153,20 +153,7 @@ class PlanningNode(Node):
         async with self._lock:
             field = self.snapshot()
         try:
-            try:
-                res = await self.executor.plan(field, job)
-            except PlanningError as exc:
-                # The vehicle itself sits inside the safety margin (e.g. just left the dock):
-                # plan from the nearest valid position; the controller's approach phase
-                # brings the vehicle onto the path's start (a prepended corner would break C2).
-                alt = exc.alternative_m
-                if (exc.code != "in_collision" or alt is None or not str(exc).startswith("start")
-                        or float(np.linalg.norm(alt - self.position)) > self.ESCAPE_MAX_M):
-                    raise
-                self.log.info("start inside the safety margin: escaping to %s first",
-                              np.round(alt, 2).tolist())
-                job = replace(job, start_m=tuple(float(v) for v in alt))  # type: ignore[arg-type]
-                res = await self.executor.plan(field, job)
+            res = await self._plan_adjusted(field, job)
         except PlanningError as exc:
             self.monitor = None
             alt = (
@@ -200,6 +187,32 @@ class PlanningNode(Node):
             f" {res.space}/{res.planner}/{res.objective} in {res.planning_time_s:.2f} s",
         )
         return res
+
+    async def _plan_adjusted(self, field: DistanceField, job: PlanJob) -> PlanResult:
+        """Plan; when the start or the goal lies inside the safety margin, move it to the
+        nearest valid position (at most ``ADJUST_MAX_M`` away, logged) and plan again.
+
+        A start inside the margin is a vehicle that just left the dock or was pushed close to
+        an obstacle: the controller's approach brings it onto the path start (a prepended
+        corner would break C2). A goal inside it (an inspection point near a structure) is
+        approached as closely as the margin allows.
+        """
+        for _ in range(2):  # start and goal may both need it
+            try:
+                return await self.executor.plan(field, job)
+            except PlanningError as exc:
+                alt = exc.alternative_m
+                msg = str(exc)
+                which = "start" if msg.startswith("start") else "goal"
+                ref = np.asarray(job.start_m if which == "start" else job.goal_m)
+                if (exc.code != "in_collision" or alt is None
+                        or float(np.linalg.norm(alt - ref)) > self.ADJUST_MAX_M):
+                    raise
+                self.log.info("%s inside the safety margin: using the nearest valid position %s",
+                              which, np.round(alt, 2).tolist())
+                moved = tuple(float(v) for v in alt)
+                job = replace(job, **{f"{which}_m": moved})
+        return await self.executor.plan(field, job)
 
     async def on_goal(self, goal: Goal) -> PlanResult | None:
         self.goal = goal

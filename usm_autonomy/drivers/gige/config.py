@@ -59,7 +59,7 @@ class GigESection(Section):
         ge=1 << 16,
     )
     loss_timeout_s: float = param(
-        0.1,
+        0.09,  # the event lands one loop wake-up after the timeout: 90 ms keeps it <= 100 ms
         unit="s",
         description="A camera silent for longer is lost: health DEGRADED, event camera_lost.",
         gt=0.0,
