@@ -48,6 +48,8 @@ BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("syncboard", "usm_autonomy.drivers.syncboard.node:syncboard_nodes", ("hardware",)),
     ("stim300", "usm_autonomy.drivers.stim300.driver:stim300_nodes", ("hardware",)),
     ("gige", "usm_autonomy.drivers.gige.node:gige_nodes", ("hardware",)),
+    ("sim", "usm_autonomy.sim.node:sim_nodes", ("sim",)),
+    ("mission", "usm_autonomy.mission.pipe_inspection:mission_nodes", ("sim",)),
     ("planning", "usm_autonomy.planning.node:planning_nodes", ("sim", "hardware", "replay")),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
 )
