@@ -108,7 +108,7 @@ def loop_lag_with_core_nodes(seconds: float = 10.0) -> tuple[float, float, float
     lags: list[float] = []
 
     async def go() -> None:
-        d = Daemon(cfg, clock=RealClock())
+        d = Daemon(cfg, clock=RealClock(), builtin_nodes=False)  # the core nodes only
         run = asyncio.create_task(d.run(duration_s=seconds))
         while d.bus is None:
             await asyncio.sleep(0.01)
