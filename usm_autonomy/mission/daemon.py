@@ -135,6 +135,7 @@ class Daemon:
         self.mission: MissionNode | None = None
         self.looplag: LoopLagMonitor | None = None
         self.summary = RunSummary()
+        self._pacer: asyncio.Task[None] | None = None
 
     def request_stop(self, reason: str = "") -> None:
         if not self.stop_event.is_set():
@@ -176,6 +177,15 @@ class Daemon:
             nodes.extend(made)
         return nodes
 
+    def _start_sim_time(self) -> None:
+        """Simulated time starts once the (simulated) hardware is up: compiling or loading the
+        renderer must not eat into the mission or into ``--duration``."""
+        if isinstance(self.clock, SimClock) and self._pacer is None:
+            rate = self.cfg.daemon.clock.sim_rate or None
+            self._pacer = asyncio.get_running_loop().create_task(
+                self.clock.run(rate=rate), name="sim-clock"
+            )
+
     async def _boot(self, nodes: list[Node], t0: float) -> None:
         assert self.supervisor is not None
         timeout = self.cfg.daemon.boot.step_timeout_s
@@ -191,10 +201,13 @@ class Daemon:
                 for n in step_nodes:
                     await asyncio.wait_for(n.wait_ready(), timeout)
             except Exception as exc:
+                self._start_sim_time()
                 what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 log.error("boot step %s failed (%s): %s", step, waits_for, what)
                 await self.hsm.fire("boot_failed", reason=f"{step}: {what}", source="daemon")
                 return
+            if step == "hardware":
+                self._start_sim_time()
             res = await self.hsm.fire(trigger, source="daemon")
             if not res.accepted:
                 log.error("boot step %s: %s", step, res.reason)
@@ -218,10 +231,6 @@ class Daemon:
                 installed.append(sig)
             except (NotImplementedError, RuntimeError, ValueError):
                 pass  # not the main thread (tests); stop with request_stop()
-        pacer: asyncio.Task[None] | None = None
-        if isinstance(self.clock, SimClock):
-            rate = d.clock.sim_rate or None
-            pacer = loop.create_task(self.clock.run(rate=rate), name="sim-clock")
         log.info(
             "usm-autonomy daemon starting: vehicle %s, source %s, clock %s%s",
             d.daemon.vehicle_name,
@@ -262,9 +271,9 @@ class Daemon:
                 boot.cancel()
                 await asyncio.gather(boot, return_exceptions=True)
             await self.supervisor.stop_all()
-            if pacer is not None:
-                pacer.cancel()
-                await asyncio.gather(pacer, return_exceptions=True)
+            if self._pacer is not None:
+                self._pacer.cancel()
+                await asyncio.gather(self._pacer, return_exceptions=True)
             self.bus.close()
             workers.shutdown()
             for sig in installed:
