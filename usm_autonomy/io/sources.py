@@ -15,6 +15,7 @@ the very ``Topic`` object nodes subscribe to. ``open_source(path)`` picks the re
 
 from __future__ import annotations
 
+import abc
 import heapq
 import struct
 from collections.abc import Iterator, Sequence
@@ -66,15 +67,16 @@ class ReplayItem:
     msg: Any
 
 
-class Source:
+class Source(abc.ABC):
     """Base: ``items()`` in log-time order; ``start_ns``/``end_ns`` bound the log times."""
 
     description = ""
     start_ns = 0
     end_ns = 0
 
+    @abc.abstractmethod
     def items(self, t0_ns: int | None = None, t1_ns: int | None = None) -> Iterator[ReplayItem]:
-        raise NotImplementedError
+        """The recorded messages between ``t0_ns`` and ``t1_ns`` (log time), in order."""
 
 
 def depth_from_pressure(p_pa: float) -> float:
