@@ -436,9 +436,11 @@ class FieldChecker:
         """Lower bound on the body-surface clearance of balls of radius R at the points."""
         return self.field.clearance(_as_points(points)) - self.radius_m
 
-    def segment_valid(self, p0: npt.ArrayLike, p1: npt.ArrayLike) -> bool:
-        pts = np.stack([_as_points(p0)[0], _as_points(p1)[0]])
-        first, *_ = sweep_polyline(
+    def _sweep(
+        self, pts: FloatArray, stop_at_first: bool, c_floor_m: float = 0.05, c_cap_m: float = 5.0
+    ) -> tuple[float, float, float, float, float]:
+        """``sweep_polyline`` of this checker's body over its distance field."""
+        return sweep_polyline(
             self.field.dist_m,
             self.spec.origin,
             self.spec.resolution_m,
@@ -446,10 +448,14 @@ class FieldChecker:
             self.half_axis_m,
             self.radius_m,
             self.step_m,
-            True,
-            0.05,
-            5.0,
+            stop_at_first,
+            c_floor_m,
+            c_cap_m,
         )
+
+    def segment_valid(self, p0: npt.ArrayLike, p1: npt.ArrayLike) -> bool:
+        pts = np.stack([_as_points(p0)[0], _as_points(p1)[0]])
+        first, *_ = self._sweep(pts, True)
         return bool(first < 0.0)
 
     def check_motion(self, points: npt.ArrayLike) -> MotionCheck:
@@ -457,18 +463,7 @@ class FieldChecker:
         pts = _as_points(points)
         if pts.shape[0] == 0:
             raise ValueError("a motion needs at least one point")
-        first, best, _s_best, _, length = sweep_polyline(
-            self.field.dist_m,
-            self.spec.origin,
-            self.spec.resolution_m,
-            pts,
-            self.half_axis_m,
-            self.radius_m,
-            self.step_m,
-            True,
-            0.05,
-            5.0,
-        )
+        first, best, _s_best, _, length = self._sweep(pts, True)
         return self._result(pts, first, best, length)
 
     def _result(self, pts: FloatArray, first: float, best: float, length: float) -> MotionCheck:
@@ -483,18 +478,7 @@ class FieldChecker:
     def path_clearance(self, points: npt.ArrayLike) -> tuple[float, float]:
         """(minimum clearance margin along the path, its arc-length position)."""
         pts = _as_points(points)
-        _, best, s_best, _, _ = sweep_polyline(
-            self.field.dist_m,
-            self.spec.origin,
-            self.spec.resolution_m,
-            pts,
-            self.half_axis_m,
-            self.radius_m,
-            self.step_m,
-            False,
-            0.05,
-            5.0,
-        )
+        _, best, s_best, _, _ = self._sweep(pts, False)
         return float(best), float(s_best)
 
     def inverse_clearance_integral(
@@ -502,18 +486,7 @@ class FieldChecker:
     ) -> tuple[float, float]:
         """(∫ 1/clip(clearance, floor, cap) ds, length) along the polyline: eq. (14.6) term."""
         pts = _as_points(points)
-        _, _, _, integral, length = sweep_polyline(
-            self.field.dist_m,
-            self.spec.origin,
-            self.spec.resolution_m,
-            pts,
-            self.half_axis_m,
-            self.radius_m,
-            self.step_m,
-            False,
-            c_floor_m,
-            c_cap_m,
-        )
+        _, _, _, integral, length = self._sweep(pts, False, c_floor_m, c_cap_m)
         return float(integral), float(length)
 
 
