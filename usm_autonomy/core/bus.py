@@ -172,16 +172,9 @@ class Subscription(Generic[T]):
     async def get(self) -> T:
         """Wait for the next message; raises BusClosed when closed and empty."""
         while True:
-            if self._maxlen:
-                if self._fifo:
-                    self.received += 1
-                    return self._fifo.popleft()
-            elif self._has_latest:
-                self._has_latest = False
-                msg = self._latest
-                self._latest = None
-                self.received += 1
-                return msg  # type: ignore[return-value]
+            msg = self.poll()
+            if msg is not None:
+                return msg
             if self._closed:
                 raise BusClosed(self.topic.name)
             fut: asyncio.Future[None] = self._bus.loop.create_future()
