@@ -19,26 +19,15 @@ import numpy as np
 
 from usm_autonomy.config.schema import VehicleFile
 from usm_autonomy.control.kinematics import (
-    UsmGeometry,
     UsmState,
     integrate_kinematics,
     link_frames,
     rotation_zyx,
 )
+from usm_autonomy.control.node import geometry_from_vehicle
 from usm_autonomy.sim.scenarios import CurrentSection, UsmSection
 
 __all__ = ["OceanCurrent", "KinematicUsm", "geometry_from_vehicle"]
-
-
-def geometry_from_vehicle(vf: VehicleFile) -> UsmGeometry:
-    """The control module's chain from a vehicle file (lists ordered head first)."""
-    return UsmGeometry.from_head_first(
-        vf.link_lengths_m,
-        vf.joint_axes,
-        vf.joint_limit_rad,
-        vf.joint_rate_limit_rad_s,
-        base_link=vf.base_link,
-    )
 
 
 class OceanCurrent:
