@@ -17,6 +17,7 @@ from pydantic import Field, model_validator
 from usm_autonomy.config.params import Section, param
 from usm_autonomy.drivers.gige.config import GigESection
 from usm_autonomy.drivers.syncboard.settings import SyncBoardClientSection
+from usm_autonomy.exploration.config import ExplorationSection
 from usm_autonomy.io.settings import IoSection
 from usm_autonomy.mapping.config import MappingSection
 from usm_autonomy.planning.config import PlanningSection
@@ -177,6 +178,7 @@ class DaemonFile(Section):
     control: ControlSection = ControlSection()
     mapping: MappingSection = MappingSection()
     planning: PlanningSection = PlanningSection()
+    exploration: ExplorationSection = ExplorationSection()
     io: IoSection = IoSection()
     files: FilesSection = FilesSection()
 
@@ -344,6 +346,13 @@ class MissionFile(Section):
     )
     transit_altitude_m: float = param(
         4.0, unit="m", description="Altitude above the seabed between objects.", gt=0.5, le=50.0
+    )
+    exploration_time_limit_s: float = param(
+        900.0,
+        unit="s",
+        description="Exploration missions: return home when the field is not explored by then.",
+        gt=0.0,
+        le=86400.0,
     )
     pipe_altitude_m: float = param(
         2.0,

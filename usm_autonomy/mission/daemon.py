@@ -50,6 +50,7 @@ BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("gige", "usm_autonomy.drivers.gige.node:gige_nodes", ("hardware",)),
     ("sim", "usm_autonomy.sim.node:sim_nodes", ("sim",)),
     ("mission", "usm_autonomy.mission.pipe_inspection:mission_nodes", ("sim",)),
+    ("exploration", "usm_autonomy.mission.exploration_mission:exploration_nodes", ("sim",)),
     ("planning", "usm_autonomy.planning.node:planning_nodes", ("sim", "hardware", "replay")),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
 )
