@@ -151,9 +151,14 @@ def test_cli_sigterm_exits_cleanly(usm_cmd, cli_env, delay_s: float) -> None:
         text=True,
         env=cli_env,
     )
+    assert p.stderr is not None
+    # SIGTERM before the interpreter reaches our code kills it (-15): wait for the first log
+    # line (start-up has begun), then terminate during boot (0.3 s) or later (1.0 s).
+    first = p.stderr.readline()
     time.sleep(delay_s)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=30)
+    err = first + err
     assert p.returncode == 0, err
     assert "signal SIGTERM" in err or "terminated during start-up" in err
 
