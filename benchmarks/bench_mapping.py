@@ -1,6 +1,10 @@
 """Mapping benchmark: ray-cast insertion of a 20,000-point cloud (7 m rays, 0.5 m voxels) against
 pyoctomap on the same cloud in the same run, label agreement, distance-field updates.
 
+Each cloud is inserted twice over: exact (every ray to its own end point, pyoctomap's default)
+and discretized (end points moved to their cell centres, one ray per end cell: our
+``discretize=True`` against pyoctomap's ``insertPointCloud(..., discretize=True)``).
+
 Run: .venv/bin/python benchmarks/bench_mapping.py [--repeats N]
 Targets (issue 6): insertion <= 20 ms and >= 20x faster than pyoctomap.
 """
@@ -8,7 +12,6 @@ Targets (issue 6): insertion <= 20 ms and >= 20x faster than pyoctomap.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import numpy as np
@@ -37,7 +40,23 @@ def clouds() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+def _time_ours(m: OccupancyMap, pts: np.ndarray, sensor: np.ndarray, disc: bool) -> float:
+    m.clear()
+    t0 = time.perf_counter()
+    m.insert_cloud(pts, sensor, discretize=disc)
+    return time.perf_counter() - t0
+
+
+def _time_theirs(pyoctomap, pts: np.ndarray, sensor: np.ndarray, disc: bool):  # noqa: ANN001
+    tree = pyoctomap.OcTree(0.5)
+    t0 = time.perf_counter()
+    tree.insertPointCloud(pts, sensor, max_range=7.0, discretize=disc)
+    return time.perf_counter() - t0, tree
+
+
 def bench_insertion(repeats: int) -> None:
+    """Both sides timed interleaved in the same run; the minimum of ``repeats`` runs each (the
+    machine is shared: the minimum is the least disturbed run of either)."""
     spec = GridSpec.from_bounds([0, 0, 0], [100, 100, 30], 0.5)
     warm = OccupancyMap(spec)
     warm.insert_cloud(np.array([[1.0, 1.0, 1.0]]), [2.0, 2.0, 2.0])
@@ -46,33 +65,45 @@ def bench_insertion(repeats: int) -> None:
     except ImportError:
         pyoctomap = None
         print("pyoctomap not installed: no comparison (pip install pyoctomap)")
+    centres = spec.centre_of(np.argwhere(np.ones(spec.shape, bool)))
+    if pyoctomap is not None:
+        # what pyoctomap spends besides ray casting: 20,000 points in the sensor's own voxel
+        # (rays of length ~0): building the C++ cloud row by row, its Python-level discretize
+        s0 = np.array([50.2, 50.1, 22.3])
+        blob = s0 + np.random.default_rng(0).uniform(-0.04, 0.04, (20_000, 3)) - spec.origin
+        for disc in (False, True):
+            t = min(_time_theirs(pyoctomap, blob, s0 - spec.origin, disc)[0] for _ in range(9))
+            print(f"pyoctomap binding overhead, 20,000 points, {'discretized' if disc else 'exact'}"
+                  f": {t * 1e3:.2f} ms (part of its figures below)")
     for name, (pts, sensor) in clouds().items():
-        ours = []
-        m = OccupancyMap(spec)
-        for _ in range(repeats):
-            m.clear()
-            t0 = time.perf_counter()
-            m.insert_cloud(pts, sensor)
-            ours.append(time.perf_counter() - t0)
-        t_ours = statistics.median(ours)
-        line = f"insert {name:26s} ours {t_ours * 1e3:7.2f} ms (target <= 20 ms)"
-        if pyoctomap is not None:
-            theirs = []
+        near = centres[np.linalg.norm(centres - sensor, axis=1) < 7.6]
+        for disc in (False, True):
+            mode = "discretized" if disc else "exact      "
+            m = OccupancyMap(spec)
+            ours: list[float] = []
+            theirs: list[float] = []
             tree = None
-            for _ in range(max(3, repeats // 3)):
-                tree = pyoctomap.OcTree(0.5)
-                t0 = time.perf_counter()
-                tree.insertPointCloud(pts - spec.origin, sensor - spec.origin, max_range=7.0)
-                theirs.append(time.perf_counter() - t0)
-            t_theirs = statistics.median(theirs)
-            centres = spec.centre_of(np.argwhere(np.ones(spec.shape, bool)))
-            near = centres[np.linalg.norm(centres - sensor, axis=1) < 7.6]
-            agree = float(np.mean(m.labels(near) == np.asarray(tree.getLabels(near - spec.origin))))
-            line += (
-                f" | pyoctomap {t_theirs * 1e3:7.2f} ms | speed-up {t_theirs / t_ours:5.1f}x "
-                f"(target >= 20x) | labels agree {agree * 100:.2f} % of {near.shape[0]} cells"
+            for _ in range(repeats):
+                ours.append(_time_ours(m, pts, sensor, disc))
+                if pyoctomap is not None:
+                    o = spec.origin
+                    dt, tree = _time_theirs(pyoctomap, pts - o, sensor - o, disc)
+                    theirs.append(dt)
+            res = m.insert_cloud(pts, sensor, discretize=disc)
+            t_ours = min(ours)
+            line = (
+                f"insert {name:24s} {mode} ({res.n_rays_cast:5d} rays) ours "
+                f"{t_ours * 1e3:6.2f} ms (<= 20 ms)"
             )
-        print(line)
+            if tree is not None:
+                t_theirs = min(theirs)
+                theirs_lab = np.asarray(tree.getLabels(near - spec.origin))
+                agree = float(np.mean(m.labels(near) == theirs_lab))
+                line += (
+                    f" | pyoctomap {t_theirs * 1e3:6.2f} ms | speed-up {t_theirs / t_ours:5.1f}x "
+                    f"(>= 20x) | labels agree {agree * 100:.2f} % of {near.shape[0]} cells"
+                )
+            print(line)
 
 
 def bench_distance_field() -> None:
@@ -120,7 +151,7 @@ def bench_distance_field() -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
     bench_insertion(args.repeats)
     bench_distance_field()

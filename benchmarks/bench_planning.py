@@ -70,7 +70,8 @@ def bench_validity(world: PlanningWorld) -> None:
 
 def bench_bitstar(world: PlanningWorld, w: synthetic.World, runs: int, run_s: float) -> None:
     ps = build_space("r3", world.field.spec.lo_m, world.field.spec.hi_m)
-    st = PlannerSettings(space="r3", time_budget_s=run_s, simplify=False)
+    # anytime behaviour over the whole run: no early stop on stalls
+    st = PlannerSettings(space="r3", time_budget_s=run_s, simplify=False, stall_s=1e3)
     hist = []
     for _ in range(runs):
         sol = solve(world, ps, w.start_m, w.goal_m, 0.0, 0.0, st, time.perf_counter() + run_s)
@@ -79,7 +80,7 @@ def bench_bitstar(world: PlanningWorld, w: synthetic.World, runs: int, run_s: fl
     best = min(h[-1][1] for h in hist if h)
     for _ in range(2):
         sti = PlannerSettings(planner="informedrrtstar", space="r3", time_budget_s=4.0,
-                              simplify=False)
+                              simplify=False, stall_s=1e3)
         sol = solve(world, ps, w.start_m, w.goal_m, 0.0, 0.0, sti, time.perf_counter() + 4.0)
         if sol.history:
             best = min(best, sol.history[-1][1])
@@ -133,7 +134,8 @@ def bench_loop_lag(
     world: PlanningWorld, w: synthetic.World, body: BodyModel, limits: CurvatureLimits
 ) -> None:
     job = PlanJob(tuple(w.start_m), tuple(w.goal_m),
-                  PlannerSettings(space="r3", time_budget_s=1.0), limits, body, world.n_observed)
+                  PlannerSettings(space="r3", time_budget_s=1.0, stall_s=1e3), limits, body,
+                  world.n_observed)
     idle = asyncio.run(_idle_lag())
     print(f"loop lag idle (5 ms ticker, no planning): p50 {idle[0]:.2f} p99 {idle[1]:.2f} "
           f"max {idle[2]:.2f} ms")

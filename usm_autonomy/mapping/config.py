@@ -44,6 +44,11 @@ class MappingSection(Section):
     occupancy_threshold: float = param(
         0.5, unit="-", description="Probability from which a cell is occupied.", gt=0.0, lt=1.0
     )
+    discretize: bool = param(
+        False,
+        unit="-",
+        description="Cast one ray per end-point cell, to its centre (OctoMap's discretize).",
+    )
     distance_cap_m: float = param(
         5.0, unit="m", description="Cap of the Euclidean distance field.", gt=0.0, le=50.0
     )

@@ -44,7 +44,12 @@ class MappingNode(Node):
         self.map = (
             occ
             if occ is not None
-            else OccupancyMap(self.params.grid(), self.params.log_odds(), self.params.max_range_m)
+            else OccupancyMap(
+                self.params.grid(),
+                self.params.log_odds(),
+                self.params.max_range_m,
+                self.params.discretize,
+            )
         )
         self._clouds = ctx.bus.subscribe(CLOUD)
         self.inserted = 0

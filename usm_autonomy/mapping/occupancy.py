@@ -207,6 +207,7 @@ class InsertResult:
     n_free_updates: int
     n_hit_updates: int
     version: int = 0
+    n_rays_cast: int = 0
 
 
 class OccupancyMap:
@@ -217,10 +218,12 @@ class OccupancyMap:
         spec: GridSpec,
         params: LogOddsParams | None = None,
         max_range_m: float = 7.0,
+        discretize: bool = False,
     ) -> None:
         if not (max_range_m > 0.0 or max_range_m == -1.0):
             raise MapError(f"max_range_m must be > 0 (or -1 for unlimited), got {max_range_m}")
         self.spec = spec
+        self.discretize = bool(discretize)
         self.params = params if params is not None else LogOddsParams()
         self.max_range_m = float(max_range_m)
         self.logodds = np.full(spec.shape, np.nan, dtype=np.float32)
@@ -232,10 +235,15 @@ class OccupancyMap:
         points_m: npt.ArrayLike,
         sensor_m: npt.ArrayLike,
         max_range_m: float | None = None,
+        discretize: bool | None = None,
     ) -> InsertResult:
         """Ray-cast one point cloud taken from ``sensor_m`` into the map.
 
-        Non-finite points are skipped; a non-finite sensor position is an error.
+        Non-finite points are skipped; a non-finite sensor position is an error. With
+        ``discretize`` (default: the map's setting) every end point is moved to the centre of
+        its cell and one ray is cast per end cell, as OctoMap's ``insertPointCloud(...,
+        discretize=True)``: far fewer rays for dense clouds, and free space traced to cell
+        centres instead of the exact points.
         """
         pts = _as_points(points_m)
         sensor = _as_vec3(sensor_m, "sensor_m")
@@ -252,7 +260,8 @@ class OccupancyMap:
             cap = self.spec.n_cells
         changed = np.empty(cap, dtype=np.int64)
         p = self.params
-        n_changed, n_free, n_hit = raycast.insert_scan(
+        disc = self.discretize if discretize is None else bool(discretize)
+        n_changed, n_free, n_hit, n_cast = raycast.insert_scan(
             self.logodds,
             self.spec.origin,
             self.spec.resolution_m,
@@ -265,10 +274,11 @@ class OccupancyMap:
             p.l_max,
             p.l_threshold,
             changed,
+            disc,
         )
         self.version += 1
         ch = changed[:n_changed].copy()
-        return InsertResult(ch, n, int(n_free), int(n_hit), self.version)
+        return InsertResult(ch, n, int(n_free), int(n_hit), self.version, int(n_cast))
 
     def set_occupied(self, points_m: npt.ArrayLike, occupied: bool = True) -> InsertResult:
         """Mark the cells holding ``points_m`` as certainly occupied (or free), no ray casting.
@@ -397,7 +407,7 @@ class OccupancyMap:
         return self.spec.centre_of(np.argwhere(self.frontier_mask(lo_m, hi_m)))
 
     def copy(self) -> OccupancyMap:
-        m = OccupancyMap(self.spec, self.params, self.max_range_m)
+        m = OccupancyMap(self.spec, self.params, self.max_range_m, self.discretize)
         m.logodds[...] = self.logodds
         m.version = self.version
         return m

@@ -4,9 +4,18 @@ The grid is a dense ``float32`` array of log-odds with NaN marking never-observe
 cells. A scan is inserted the way OctoMap's ``insertPointCloud`` does it: every cell a ray
 crosses on its way from the sensor to the end point is a *miss*, the end-point cell a *hit*,
 each cell updated at most once per scan and hits winning over misses; rays longer than the
-maximum range are cut at it and then only mark free space. Cells are traversed with the
-Amanatides-Woo voxel walk. Log-odds are clamped (OctoMap's ``clamping_thres_min/max``) so the
-map stays updatable.
+maximum range are cut at it and then only mark free space. Log-odds are clamped (OctoMap's
+``clamping_thres_min/max``) so the map stays updatable.
+
+Traversal: the cells of the Amanatides-Woo voxel walk, generated per axis instead of step by
+step. The walk enters a new cell at every crossing of a grid plane; the crossings of the planes
+normal to one axis are an arithmetic sequence in the ray parameter, and the cell entered there
+has that axis' next index and the floors of the other two coordinates. Three branch-free loops
+(one per axis) thus mark the same cells as the walk without its per-step choice of the axis,
+an unpredictable branch. Marks go to two per-scan uint8 windows (free, hit) spanning the rays'
+bounding box, written with plain stores, and are applied to the grid in memory order at the
+end. With ``discretize`` (OctoMap's option of the same name)
+end points are moved to their cell centres and one ray is cast per end cell.
 
 Kernels are few on purpose (compile time counts): ``insert_scan`` and ``lookup``.
 """
@@ -60,6 +69,43 @@ def _update(
     return n_changed
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mark_crossings(
+    free: npt.NDArray[np.uint8],
+    n_cross: int,
+    t_first: float,
+    t_step: float,
+    ia: int,
+    step_a: int,
+    sb: float,
+    db: float,
+    sc: float,
+    dc: float,
+    n_a: int,
+    n_b: int,
+    n_c: int,
+    stride_a: int,
+    stride_b: int,
+    stride_c: int,
+) -> None:
+    """Mark free the cells a ray enters through its ``n_cross`` crossings of planes normal to
+    axis a (parameters ``t_first + p * t_step`` along the ray); the other two cell indices
+    are the floors of the ray's coordinates there. All indices are window-relative; ``ia`` is
+    the start cell's index on axis a. Branch-light: no per-step choice of the axis."""
+    # floor by truncation of a shifted positive value (window coordinates are > -1)
+    fb = sb + 1024.0
+    fc = sc + 1024.0
+    ca = ia
+    for p in range(n_cross):
+        t = t_first + p * t_step
+        ca += step_a
+        cb = int(fb + db * t) - 1024
+        cc = int(fc + dc * t) - 1024
+        if (ca | cb | cc) < 0 or ca >= n_a or cb >= n_b or cc >= n_c:
+            continue
+        free[ca * stride_a + cb * stride_b + cc * stride_c] = 1
+
+
 @numba.njit(cache=True, nogil=True)
 def insert_scan(
     logodds: npt.NDArray[np.float32],
@@ -74,13 +120,16 @@ def insert_scan(
     l_max: float,
     thres: float,
     changed: npt.NDArray[np.int64],
-) -> tuple[int, int, int]:
-    """Insert one scan; returns (changed-label count, cells missed, cells hit).
+    discretize: bool,
+) -> tuple[int, int, int, int]:
+    """Insert one scan; returns (changed-label count, cells missed, cells hit, rays cast).
 
     ``logodds`` is the C-contiguous 3D grid. ``changed`` receives the flat indices of cells
-    whose label changed and must hold one entry per cell the scan can touch. Per-scan "seen"
-    marks live in a small int8 window spanning the rays' bounding box (cache-resident), so
-    every cell is updated once per scan. ``max_range_m <= 0`` means no range limit.
+    whose label changed and must hold one entry per cell the scan can touch. Per-scan marks
+    live in two small uint8 windows (free, hit) spanning the rays' bounding box
+    (cache-resident), so every cell is updated once per scan. ``max_range_m <= 0`` means no
+    range limit. With ``discretize`` every end point is first moved to the centre of its cell
+    and rays to an end cell already cast are skipped (OctoMap's ``discretize`` option).
     """
     nx, ny, nz = logodds.shape
     flat = logodds.ravel()
@@ -99,11 +148,15 @@ def insert_scan(
         ex = (points_m[i, 0] - origin_grid_m[0]) * inv
         ey = (points_m[i, 1] - origin_grid_m[1]) * inv
         ez = (points_m[i, 2] - origin_grid_m[2]) * inv
+        if not (math.isfinite(ex) and math.isfinite(ey) and math.isfinite(ez)):
+            continue
+        if discretize:
+            ex = math.floor(ex) + 0.5
+            ey = math.floor(ey) + 0.5
+            ez = math.floor(ez) + 0.5
         dx = ex - sx
         dy = ey - sy
         dz = ez - sz
-        if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz)):
-            continue
         length = math.sqrt(dx * dx + dy * dy + dz * dz)
         if length == 0.0:
             continue
@@ -134,8 +187,9 @@ def insert_scan(
     wy = wy1 - wy0
     wz = wz1 - wz0
     if wx <= 0 or wy <= 0 or wz <= 0:
-        return 0, 0, 0
-    seen = np.zeros(wx * wy * wz, np.uint8)  # 1 free this scan, 2 occupied this scan
+        return 0, 0, 0, 0
+    free = np.zeros(wx * wy * wz, np.uint8)
+    hit = np.zeros(wx * wy * wz, np.uint8)
     # pass 1: end-point cells of the rays within range (hits win over misses)
     for i in range(n):
         if keep[i] != 2:
@@ -145,8 +199,14 @@ def insert_scan(
         iz = int(math.floor(ends[i, 2]))
         if ix < 0 or iy < 0 or iz < 0 or ix >= nx or iy >= ny or iz >= nz:
             continue
-        seen[((ix - wx0) * wy + (iy - wy0)) * wz + (iz - wz0)] = 2
-    # pass 2: free cells along every ray, clipped to the grid box; a hit's end cell excluded
+        lc = ((ix - wx0) * wy + (iy - wy0)) * wz + (iz - wz0)
+        if discretize and hit[lc]:
+            keep[i] = 0  # the same ray was cast already
+        hit[lc] = 1
+    # pass 2: free cells along every ray, clipped to the grid box; a ray's end cell excluded
+    # unless the ray leaves the grid (its last cell inside is then free)
+    n_cast = 0
+    big = 1e300
     for i in range(n):
         if keep[i] == 0:
             continue
@@ -164,7 +224,7 @@ def insert_scan(
         jz = int(math.floor(ez))
         start_in = ix >= 0 and iy >= 0 and iz >= 0 and ix < nx and iy < ny and iz < nz
         end_in = jx >= 0 and jy >= 0 and jz >= 0 and jx < nx and jy < ny and jz < nz
-        extra = 0
+        extra = False
         if not (start_in and end_in):
             # slab clipping of the segment sensor -> end to the box [0, n] (grid units)
             t0 = 0.0
@@ -196,44 +256,37 @@ def insert_scan(
                 iy = min(max(int(math.floor(sy + dy * t0)), 0), ny - 1)
                 iz = min(max(int(math.floor(sz + dz * t0)), 0), nz - 1)
             if not end_in:
-                # the ray leaves the grid: its last cell inside is free too
                 jx = min(max(int(math.floor(sx + dx * t1)), 0), nx - 1)
                 jy = min(max(int(math.floor(sy + dy * t1)), 0), ny - 1)
                 jz = min(max(int(math.floor(sz + dz * t1)), 0), nz - 1)
-                extra = 1
-        big = 1e300
-        tmx = ((ix + (1 if dx > 0 else 0)) - sx) / dx if dx != 0.0 else big
-        tmy = ((iy + (1 if dy > 0 else 0)) - sy) / dy if dy != 0.0 else big
-        tmz = ((iz + (1 if dz > 0 else 0)) - sz) / dz if dz != 0.0 else big
-        tdx = abs(1.0 / dx) if dx != 0.0 else big
-        tdy = abs(1.0 / dy) if dy != 0.0 else big
-        tdz = abs(1.0 / dz) if dz != 0.0 else big
+                extra = True
+        n_cast += 1
+        # the end cell is not free unless the ray leaves the grid: keep its mark as it was
+        skip = -1 if extra else ((jx - wx0) * wy + (jy - wy0)) * wz + (jz - wz0)
+        kept = free[skip] if skip >= 0 else 0
+        free[((ix - wx0) * wy + (iy - wy0)) * wz + (iz - wz0)] = 1
         stx = 1 if dx > 0 else -1
         sty = 1 if dy > 0 else -1
         stz = 1 if dz > 0 else -1
-        lx = ix - wx0
-        ly = iy - wy0
-        lz = iz - wz0
-        steps = abs(jx - ix) + abs(jy - iy) + abs(jz - iz) + extra
-        for _ in range(steps):
-            if lx < 0 or ly < 0 or lz < 0 or lx >= wx or ly >= wy or lz >= wz:
-                break
-            lc = (lx * wy + ly) * wz + lz
-            if seen[lc] == 0:
-                seen[lc] = 1
-            if tmx < tmy:
-                if tmx < tmz:
-                    tmx += tdx
-                    lx += stx
-                else:
-                    tmz += tdz
-                    lz += stz
-            elif tmy < tmz:
-                tmy += tdy
-                ly += sty
-            else:
-                tmz += tdz
-                lz += stz
+        # parameter of the first plane crossing on each axis, and between crossings
+        rx = 1.0 / dx if dx != 0.0 else big
+        ry = 1.0 / dy if dy != 0.0 else big
+        rz = 1.0 / dz if dz != 0.0 else big
+        tmx = ((ix + (1 if dx > 0 else 0)) - sx) * rx
+        tmy = ((iy + (1 if dy > 0 else 0)) - sy) * ry
+        tmz = ((iz + (1 if dz > 0 else 0)) - sz) * rz
+        # window-relative start cell and sensor
+        ax, ay, az = ix - wx0, iy - wy0, iz - wz0
+        vx, vy, vz = sx - wx0, sy - wy0, sz - wz0
+        s_x = wy * wz
+        _mark_crossings(free, abs(jx - ix), tmx, abs(rx), ax, stx, vy, dy, vz, dz,
+                        wx, wy, wz, s_x, wz, 1)
+        _mark_crossings(free, abs(jy - iy), tmy, abs(ry), ay, sty, vx, dx, vz, dz,
+                        wy, wx, wz, wz, s_x, 1)
+        _mark_crossings(free, abs(jz - iz), tmz, abs(rz), az, stz, vx, dx, vy, dy,
+                        wz, wx, wy, 1, s_x, wz)
+        if skip >= 0:
+            free[skip] = kept
     # pass 3: apply the updates in memory order (the window's rows are contiguous in the grid)
     n_changed = 0
     n_free = 0
@@ -243,16 +296,15 @@ def insert_scan(
         for b in range(wy):
             g = ((a + wx0) * ny + (b + wy0)) * nz + wz0
             for _ in range(wz):
-                m = seen[lc]
-                if m == 1:
-                    n_free += 1
-                    n_changed = _update(flat, g, l_miss, l_min, l_max, thres, changed, n_changed)
-                elif m == 2:
+                if hit[lc]:
                     n_hits += 1
                     n_changed = _update(flat, g, l_hit, l_min, l_max, thres, changed, n_changed)
+                elif free[lc]:
+                    n_free += 1
+                    n_changed = _update(flat, g, l_miss, l_min, l_max, thres, changed, n_changed)
                 lc += 1
                 g += 1
-    return n_changed, n_free, n_hits
+    return n_changed, n_free, n_hits, n_cast
 
 
 @numba.njit(cache=True, nogil=True)

@@ -68,6 +68,13 @@ class PlanningSection(Section):
     lookahead_m: float = param(
         50.0, unit="m", description="How far ahead the path is re-checked on map updates.", gt=0.0
     )
+    adjust_max_m: float = param(
+        3.0,
+        unit="m",
+        description="Farthest a start or goal inside the safety margin is moved to the "
+        "nearest valid position before planning.",
+        ge=0.0,
+    )
     waypoint_speed_m_s: float = param(
         0.5, unit="m/s", description="Speed put into published paths.", gt=0.0, le=5.0
     )
@@ -86,4 +93,5 @@ class PlanningSection(Section):
             max_pitch_rad=self.max_pitch_rad,
             w_clearance=self.w_clearance,
             clearance_cap_m=self.clearance_cap_m,
+            adjust_max_m=self.adjust_max_m,
         )

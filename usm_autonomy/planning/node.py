@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -49,7 +48,6 @@ class PlanningNode(Node):
 
     name = "planning"
     boot_step = "ready"
-    ADJUST_MAX_M = 3.0  # farthest move of a start/goal to the nearest valid position
 
     def __init__(
         self,
@@ -189,30 +187,20 @@ class PlanningNode(Node):
         return res
 
     async def _plan_adjusted(self, field: DistanceField, job: PlanJob) -> PlanResult:
-        """Plan; when the start or the goal lies inside the safety margin, move it to the
-        nearest valid position (at most ``ADJUST_MAX_M`` away, logged) and plan again.
+        """Plan; a start or goal inside the safety margin is moved to the nearest valid
+        position by the planner itself (at most ``planning.adjust_max_m`` away; the move is
+        logged from the result's attempts).
 
         A start inside the margin is a vehicle that just left the dock or was pushed close to
         an obstacle: the controller's approach brings it onto the path start (a prepended
         corner would break C2). A goal inside it (an inspection point near a structure) is
         approached as closely as the margin allows.
         """
-        for _ in range(2):  # start and goal may both need it
-            try:
-                return await self.executor.plan(field, job)
-            except PlanningError as exc:
-                alt = exc.alternative_m
-                msg = str(exc)
-                which = "start" if msg.startswith("start") else "goal"
-                ref = np.asarray(job.start_m if which == "start" else job.goal_m)
-                if (exc.code != "in_collision" or alt is None
-                        or float(np.linalg.norm(alt - ref)) > self.ADJUST_MAX_M):
-                    raise
-                self.log.info("%s inside the safety margin: using the nearest valid position %s",
-                              which, np.round(alt, 2).tolist())
-                moved = tuple(float(v) for v in alt)
-                job = replace(job, **{f"{which}_m": moved})
-        return await self.executor.plan(field, job)
+        res = await self.executor.plan(field, job)
+        for note in res.attempts:
+            if " moved " in note:
+                self.log.info("%s", note)
+        return res
 
     async def on_goal(self, goal: Goal) -> PlanResult | None:
         self.goal = goal

@@ -7,15 +7,22 @@ feasibility test, replanning with a larger turning radius when the result is inf
 1. input checks (finite, inside the map, not in collision, map not empty), each failing with a
    ``PlanningError`` that names the problem and, where one exists, the nearest valid
    alternative (nearest collision-free position; for an unreachable goal the nearest position
-   reachable from the start, found by flood fill of the free cells);
+   reachable from the start, found by flood fill of the free cells); a start or goal inside
+   the safety margin is moved to the nearest valid position when that is at most
+   ``adjust_max_m`` away (noted in ``attempts``);
 2. OMPL solve in short slices until the time budget (BIT* with ``setStopOnSolnImprovement`` so
    every improvement is time-stamped; the search resumes where it stopped), validity from the
-   fast distance-field checks (``validity.FieldChecker``);
+   fast distance-field checks (``validity.FieldChecker``); the search ends early once the cost
+   is within ``converged_ratio`` of the space's obstacle-free distance (no path is shorter) or
+   has stalled for ``stall_s``, which leaves the rest of the budget to the steps below;
 3. ``PathSimplifier``, the natural cubic spline through the resulting waypoints (for curved
    spaces through samples of the Dubins/Owen curves), checked for collisions (fast, then exact
    FCL), path allowance and definition 12.1; infeasible curved paths are replanned with the
    turning radius times ``radius_growth``; an infeasible R^3 path is replanned in the 3D Dubins
-   space (a turning radius makes it feasible by construction).
+   space (a turning radius makes it feasible by construction). When a curved space finds no
+   curve at all (headings fixed at both ends leave none through a tight spot, e.g. a goal
+   beside a structure), the route is planned in R^3 and rounded (fillet with the turning
+   radius, spline), with fresh R^3 searches while attempts and time remain.
 
 OMPL's ``solve()`` holds the GIL; slicing bounds how long it holds it between returns to Python
 (see ``planning/worker.py`` for running the pipeline off the daemon's process).
@@ -123,6 +130,9 @@ class PlannerSettings:
     exact_check: bool = True
     r3_fallback: bool = True
     allow_empty_map: bool = False
+    adjust_max_m: float = 0.0  # move a start/goal inside the margin at most this far
+    converged_ratio: float = 1.01  # stop once the cost is this close to its lower bound
+    stall_s: float = 0.5  # stop when the best cost has not improved by 0.5 % for this long
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -141,6 +151,12 @@ class PlannerSettings:
             )
         if not self.slice_s > 0.0:
             raise PlanningError("bad_settings", f"slice must be > 0 s, got {self.slice_s}")
+        if not self.converged_ratio >= 1.0:
+            raise PlanningError(
+                "bad_settings", f"converged_ratio must be >= 1, got {self.converged_ratio}"
+            )
+        if not self.stall_s > 0.0:
+            raise PlanningError("bad_settings", f"stall_s must be > 0 s, got {self.stall_s}")
 
 
 @dataclass
@@ -204,6 +220,7 @@ class SolveResult:
     status: str
     space: str
     turning_radius_m: float
+    stop: str = "deadline"  # why the search ended: deadline, first, converged, stalled
 
 
 @dataclass
@@ -292,6 +309,7 @@ class _Problem:
     planner: Any
     objective: Any
     keep: list[Any]
+    lower_bound: float = 0.0
 
 
 def _setup(
@@ -357,7 +375,10 @@ def _setup(
     pl = _make_planner(st.planner, si, st.samples_per_batch)
     ss.setPlanner(pl)
     keep += [obj, s0, g0]
-    return _Problem(ps, ss, si, pl, obj, keep)
+    # no path is shorter than the space's own obstacle-free distance (Dubins obeys the
+    # triangle inequality, and sqrt(L^2 + dz^2) is subadditive): the bound of the early stop
+    lower = ps.length_3d(s0, g0) if st.objective == "length" else 0.0
+    return _Problem(ps, ss, si, pl, obj, keep, lower)
 
 
 def solve(
@@ -369,15 +390,20 @@ def solve(
     goal_yaw: float,
     st: PlannerSettings,
     deadline: float,
+    hard_deadline: float | None = None,
 ) -> SolveResult:
-    """Run the planner in slices until ``deadline`` (perf_counter) or, with ``stop_at_first``,
-    the first solution; then simplify the best path."""
+    """Run the planner in slices until ``deadline`` (perf_counter), or with ``stop_at_first``
+    the first solution, or once the best cost is within ``converged_ratio`` of its lower bound
+    or has not improved by more than 0.5 % for ``stall_s``; then simplify the best path
+    (finishing before ``hard_deadline``, the end of the whole request's budget)."""
     pr = _setup(world, ps, start, goal, start_yaw, goal_yaw, st)
     t0 = time.perf_counter()
     history: list[tuple[float, float]] = []
     first = math.nan
     ss, pl = pr.ss, pr.planner
     status = "no solution"
+    stop = "deadline"
+    mark_cost, mark_t = math.inf, t0  # the last improvement by more than 0.5 %
     while True:
         now = time.perf_counter()
         remaining = deadline - now
@@ -395,6 +421,15 @@ def solve(
                 if math.isnan(first):
                     first = history[0][0]
             if st.stop_at_first:
+                stop = "first"
+                break
+            if pr.lower_bound > 0.0 and history[-1][1] <= st.converged_ratio * pr.lower_bound:
+                stop = "converged"
+                break
+            if c < 0.995 * mark_cost:
+                mark_cost, mark_t = c, time.perf_counter()
+            if time.perf_counter() - mark_t > st.stall_s:
+                stop = "stalled"
                 break
     solve_s = time.perf_counter() - t0
     if not ss.haveExactSolutionPath():
@@ -410,6 +445,7 @@ def solve(
             status,
             ps.kind,
             ps.turning_radius_m,
+            stop,
         )
     path = og.PathGeometric(ss.getSolutionPath())
     if st.simplify:
@@ -417,7 +453,9 @@ def solve(
         if ps.kind == "r3":
             simp.simplifyMax(path)
         else:
-            simp.simplify(path, max(0.02, 0.1 * st.time_budget_s))
+            end = deadline if hard_deadline is None else hard_deadline
+            left = end - time.perf_counter()
+            simp.simplify(path, max(0.01, min(0.1 * st.time_budget_s, 0.25 * left)))
     states = ps.path_to_array(path)
     poly = ps.dense_points(path, world.checker.step_m)
     cost = float(path.cost(pr.objective).value())
@@ -434,6 +472,7 @@ def solve(
         status,
         ps.kind,
         ps.turning_radius_m,
+        stop,
     )
 
 
@@ -441,13 +480,31 @@ def solve(
 def _nearest_passable(
     world: PlanningWorld, p: FloatArray, mask: npt.NDArray[np.bool_] | None = None
 ) -> FloatArray | None:
+    """Centre of the passable cell nearest to ``p``: searched in boxes around ``p`` that
+    double in size (a nearby answer costs a few thousand cells, not the whole grid)."""
     m = world.passable if mask is None else mask
-    idx = np.argwhere(m)
-    if idx.shape[0] == 0:
-        return None
-    c = world.field.spec.centre_of(idx)
-    k = int(np.argmin(np.sum((c - p) ** 2, axis=1)))
-    return c[k]
+    spec = world.field.spec
+    shape = np.asarray(spec.shape)
+    ip = np.clip(spec.index_of(p)[0], 0, shape - 1)
+    half = 4
+    while True:
+        lo = np.maximum(ip - half, 0)
+        hi = np.minimum(ip + half + 1, shape)
+        sub = m[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+        idx = np.argwhere(sub)
+        whole = bool(np.all(lo == 0) and np.all(hi == shape))
+        if idx.shape[0]:
+            c = spec.centre_of(idx + lo)
+            d2 = np.sum((c - p) ** 2, axis=1)
+            k = int(np.argmin(d2))
+            # a cell outside the box could only be nearer if the box's faces are closer
+            # than the best candidate
+            reach = (half + 0.5) * spec.resolution_m
+            if whole or d2[k] <= reach * reach:
+                return c[k]
+        elif whole:
+            return None
+        half *= 2
 
 
 def _check_point(world: PlanningWorld, p: FloatArray, yaw: float, name: str, curved: bool) -> None:
@@ -475,6 +532,33 @@ def _check_point(world: PlanningWorld, p: FloatArray, yaw: float, name: str, cur
             f"{margin:.2f} m for body radius {ch.radius_m:.2f} m){where}",
             alt,
         )
+
+
+def _admit_point(
+    world: PlanningWorld,
+    p: FloatArray,
+    yaw: float,
+    name: str,
+    curved: bool,
+    adjust_max_m: float,
+    notes: list[str],
+) -> FloatArray:
+    """``p`` when it is valid; the nearest valid position when ``p`` lies inside the safety
+    margin and that position is at most ``adjust_max_m`` away (noted); else the error."""
+    try:
+        _check_point(world, p, yaw, name, curved)
+        return p
+    except PlanningError as exc:
+        alt = exc.alternative_m
+        if exc.code != "in_collision" or alt is None:
+            raise
+        d = float(np.linalg.norm(alt - p))
+        if d > adjust_max_m:
+            raise
+        _check_point(world, alt, yaw, name, curved)
+        notes.append(f"{name} moved {d:.2f} m out of the safety margin to "
+                     f"{np.round(alt, 2).tolist()}")
+        return np.asarray(alt, dtype=np.float64)
 
 
 def _unreachable(world: PlanningWorld, start: FloatArray, goal: FloatArray) -> PlanningError | None:
@@ -564,34 +648,51 @@ def plan(
             "empty_map", "the map is empty: no cell has been observed yet, nothing to plan on"
         )
     curved = settings.space != "r3"
-    syaw = start_yaw_rad if math.isfinite(start_yaw_rad) else _yaw_towards(start, goal)
-    gyaw = goal_yaw_rad if math.isfinite(goal_yaw_rad) else _yaw_towards(start, goal)
-    _check_point(world, start, syaw, "start", curved)
-    _check_point(world, goal, gyaw, "goal", curved)
-    spec = world.field.spec
-    lo, hi = spec.lo_m, spec.hi_m
     rho_min = limits.min_turning_radius_m
     rho = (
         settings.turning_radius_m if settings.turning_radius_m else settings.radius_factor * rho_min
     )
-    space = settings.space
+    syaw = start_yaw_rad if math.isfinite(start_yaw_rad) else _yaw_towards(start, goal)
     attempts: list[str] = []
+    start = _admit_point(world, start, syaw, "start", curved, settings.adjust_max_m, attempts)
+
+    def goal_heading(g: FloatArray) -> float:
+        # a free goal heading: along the chord (a mission's next leg usually continues ahead)
+        return goal_yaw_rad if math.isfinite(goal_yaw_rad) else _yaw_towards(start, g)
+
+    goal = _admit_point(
+        world, goal, goal_heading(goal), "goal", curved, settings.adjust_max_m, attempts
+    )
+    gyaw = goal_heading(goal)
+    spec = world.field.spec
+    lo, hi = spec.lo_m, spec.hi_m
+    space = settings.space
     best: PlanResult | None = None
     st = settings
     reserve = min(0.15 * settings.time_budget_s, 0.3)
+    fell_back = False  # a curved space found nothing and R^3 took over
     for attempt in range(max(1, settings.max_attempts)):
         now = time.perf_counter()
         if attempt > 0 and deadline - now < 0.1 * settings.time_budget_s:
             break
         ps = build_space(space, lo, hi, rho, settings.max_pitch_rad)
         # leave room for a replan with a larger radius unless this is the last attempt
-        share = 0.6 if attempt < settings.max_attempts - 1 else 1.0
+        share = 0.5 if attempt < settings.max_attempts - 1 else 1.0
         t_end = now + share * max(deadline - reserve - now, 0.0)
-        sol = solve(world, ps, start, goal, syaw, gyaw, st, t_end)
+        sol = solve(world, ps, start, goal, syaw, gyaw, st, t_end, deadline - reserve)
         if not sol.exact:
             attempts.append(f"{space}(rho={rho:.2f}): no solution ({sol.status})")
             if best is not None:
                 break
+            if space != "r3" and settings.r3_fallback and not fell_back:
+                # fixed headings at both ends can leave no curve through a tight spot:
+                # plan the route in R^3 and round it with the turning radius (fillet, spline)
+                fell_back = True
+                space = "r3"
+                st = replace(settings, space="r3")
+                if math.isfinite(goal_yaw_rad):
+                    attempts.append("r3 fallback: the requested goal heading is not kept")
+                continue
             err = _unreachable(world, start, goal)
             if err is not None:
                 raise err
@@ -662,11 +763,8 @@ def plan(
                 break
         if result is None:
             continue
-        attempts.append(
-            f"{space}(rho={rho:.2f}): {'ok' if result.ok else result.reason}"
-            if space != "r3"
-            else f"r3: {'ok' if result.ok else result.reason}"
-        )
+        verdict = f"ok ({sol.stop})" if result.ok else result.reason
+        attempts.append(f"{space}(rho={rho:.2f}): {verdict}" if space != "r3" else f"r3: {verdict}")
         if (
             best is None
             or (result.ok and not best.ok)
@@ -678,6 +776,10 @@ def plan(
         if space == "r3":
             if not settings.r3_fallback:
                 break
+            if fell_back:
+                # the curved space had no curve: another R^3 search (fresh samples, another
+                # route through the tight spot) while attempts and time remain
+                continue
             space = "dubins"  # a turning radius makes the path feasible by construction
             st = replace(settings, space="dubins")
         else:
