@@ -39,13 +39,15 @@ class ExplorationMission(Node):
     boot_step = "ready"
 
     def __init__(self, ctx: NodeContext, explorer: ExplorationNode, geofence: Geofence,
-                 home_ned: npt.ArrayLike, autostart: bool, time_limit_s: float) -> None:
+                 home_ned: npt.ArrayLike, autostart: bool, time_limit_s: float,
+                 explorable: npt.NDArray[np.bool_] | None = None) -> None:
         super().__init__(ctx)
         self.explorer = explorer
         self.geofence = geofence
         self.home_ned = np.asarray(home_ned, dtype=np.float64).reshape(3)
         self.autostart = autostart
         self.time_limit_s = time_limit_s
+        self.explorable = explorable
         self.done = asyncio.Event()
         self.distance_m = 0.0
         self.goals = 0
@@ -78,9 +80,19 @@ class ExplorationMission(Node):
                 continue
             if ev.source == "exploration" and ev.name == "goal":
                 self.goals += 1
-                self.log.info("exploration goal %d: %s", self.goals, ev.reason)
+                self.log.info("exploration goal %d: %s; coverage %.1f %%", self.goals,
+                              ev.reason, 100.0 * self.coverage())
             if ev.source == "exploration" and ev.name in names:
                 return ev.name
+
+    def coverage(self) -> float:
+        """Known share of the explorable cells of the geofence (evaluation against the
+        simulator's true surface; NaN without it)."""
+        if self.explorable is None:
+            return float("nan")
+        known = ~np.isnan(self.explorer.map.logodds)
+        n = max(int(np.count_nonzero(self.explorable)), 1)
+        return float(np.count_nonzero(known & self.explorable)) / n
 
     async def run(self) -> None:
         await self._wait_state("IDLE")
@@ -112,9 +124,11 @@ class ExplorationMission(Node):
                                           + int(self.time_limit_s * NS_PER_S))
         else:
             self.log.error("RETURN_HOME refused: %s", res.reason)
-        self.log.info("exploration finished: %s after %.0f s, %d goals, %.1f m travelled, %s",
+        self.log.info("exploration finished: %s after %.0f s, %d goals, %.1f m travelled, "
+                      "coverage %.1f %% (against the simulator's true surface), %s",
                       "complete" if outcome else "time limit", t_explored, self.goals,
-                      self.distance_m, "home reached" if home else "home NOT reached")
+                      self.distance_m, 100.0 * self.coverage(),
+                      "home reached" if home else "home NOT reached")
         self._event("complete", "explored" if outcome else "time limit")
         self.done.set()
 
@@ -125,6 +139,7 @@ def exploration_nodes(cfg: Config, ctx: NodeContext) -> list[Node]:
     if m.kind != "exploration" or cfg.daemon.daemon.source != "sim":
         return []
     from usm_autonomy.exploration.compare import field_from_scenario
+    from usm_autonomy.exploration.sim import TruthSensor
     from usm_autonomy.mapping.perfect_perception import PerfectPerceptionNode
     from usm_autonomy.sim.scenarios import load_scenario
 
@@ -134,10 +149,11 @@ def exploration_nodes(cfg: Config, ctx: NodeContext) -> list[Node]:
     field.geofence.check_in_map(d.mapping.grid())  # a geofence outside the map stops start-up
     home = np.asarray(scn.usm.start_m, dtype=np.float64)
     explorer = ExplorationNode.from_config(ctx, d.mapping, d.exploration, home)
+    truth = TruthSensor(field.world, d.mapping.grid(), d.mapping.max_range_m, 1)
     nodes: list[Node] = [
         explorer,
         ExplorationMission(ctx, explorer, field.geofence, home, m.autostart,
-                           m.exploration_time_limit_s),
+                           m.exploration_time_limit_s, truth.explorable(field.geofence)),
     ]
     if m.perception == "perfect":
         nodes.append(PerfectPerceptionNode(ctx))
