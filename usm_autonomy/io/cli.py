@@ -104,6 +104,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         output_dir=None if args.no_record else Path(args.output),
         progress=not args.no_progress and sys.stderr.isatty(),
         metadata={"source_path": str(args.file)},
+        lockstep=not args.pipelined,
     )
     try:
         summary = asyncio.run(replay(source, opts, cfg=cfg))
@@ -182,6 +183,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="topics to feed (fnmatch; default all, or sensors/* with --nodes)",
     )
     rp.add_argument("--output", default="recordings", help="directory of the new recording")
+    rp.add_argument(
+        "--pipelined",
+        action="store_true",
+        help="feed the next message while the nodes' worker jobs still run (faster, but what "
+        "a node sees per frame then depends on timing; default: lockstep, deterministic)",
+    )
     rp.add_argument("--no-record", action="store_true", help="do not write a new recording")
     rp.add_argument("--config", help="daemon TOML file for the re-run nodes")
     rp.add_argument("--left-topic", help="bag topic of the left images")

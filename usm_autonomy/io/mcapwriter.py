@@ -9,7 +9,10 @@ Built on the record classes of the ``mcap`` package (MCAP spec v0); differences 
   never inside a chunk, so one lost or corrupt chunk cannot orphan later messages;
 - chunks that do not compress (noisy raw images) are stored raw after a probe and compression
   is re-probed every ``probe_every`` chunks, which keeps recording cheap;
-- byte counts (``bytes_written``) for size rotation and the open chunk's age and size.
+- byte counts (``bytes_written``) for size rotation and the open chunk's age and size;
+- integrity: raw chunks carry the CRC-32 of their records; compressed chunks carry CRC 0 ("not
+  computed" in the spec) and a zstd frame with its XXH64 content checksum, which every zstd
+  decoder verifies, so the CRC pass over the uncompressed bytes is saved where it is redundant.
 
 ``finish`` writes the summary (schemas, channels, statistics, chunk/metadata/attachment
 indexes, summary offsets) and the footer, so finished files open with ``mcap.reader.make_reader``
@@ -71,7 +74,11 @@ class McapChunkWriter:
         if compression == "zstd":
             import zstandard
 
-            self._compressor = zstandard.ZstdCompressor(level=compression_level)
+            # the frame's XXH64 content checksum protects compressed chunks (checked on
+            # decompression), so the chunk CRC-32 is only computed for raw chunks
+            self._compressor = zstandard.ZstdCompressor(
+                level=compression_level, write_checksum=True
+            )
         self._min_ratio = min_compression_ratio
         self._probe_every = max(1, probe_every)
         self._raw_left = 0  # chunks still to store raw before the next compression probe
@@ -182,8 +189,8 @@ class McapChunkWriter:
     ) -> None:
         """Append one message to the open chunk (nothing reaches the file until it closes).
 
-        The chunk keeps references to the message buffers (no copy); they are read once for
-        the CRC, once by the compressor, and written.
+        The chunk keeps references to the message buffers (no copy); they are read once by
+        the compressor (or once for the CRC when the chunk is stored raw) and written.
         """
         if self._chunk_msgs == 0:
             self._chunk_start = self._chunk_end = log_time_ns
@@ -238,14 +245,14 @@ class McapChunkWriter:
         if self._chunk_msgs == 0:
             return 0
         pieces, size = self._chunk, self._chunk_size
-        crc = 0
-        for p in pieces:
-            crc = zlib.crc32(p, crc)
         packed = self._compress(pieces, size)
         comp = "zstd" if packed is not None else ""
         payload: list[bytes] | list[bytes | memoryview] = packed if packed is not None else pieces
+        crc = 0  # compressed: 0 = "no CRC" (MCAP spec); the zstd frame checksum covers it
         if packed is None:
             self.raw_chunks += 1
+            for p in pieces:
+                crc = zlib.crc32(p, crc)
         payload_len = sum(len(p) for p in payload)
         comp_b = comp.encode()
         rec_len = 8 + 8 + 8 + 4 + 4 + len(comp_b) + 8 + payload_len

@@ -7,8 +7,13 @@ publishes every recorded message in log-time order: the clock is advanced to the
 log time (waking nodes sleeping on the clock), the message is published once every
 subscriber has taken the previous one on that topic (``wait_for_room``), and the loop runs
 until the new one has been taken. Re-run nodes so see the inputs in recorded order without
-queue drops, even when they work on a message in a worker thread. With ``rate`` the feed is
-paced at that real-time factor; without it the replay runs as fast as the nodes allow.
+queue drops, even when they work on a message in a worker thread. With ``lockstep`` (the
+default) the next message also waits until the re-run nodes' worker jobs started by the previous
+one have finished and their outputs are taken, so a node that processes a frame in a worker
+sees exactly the messages recorded before the next one, whatever the machine's speed: replays
+of deterministic nodes are deterministic (``--pipelined`` overlaps feeding and work instead).
+With ``rate`` the feed is paced at that real-time factor; without it the replay runs as fast as
+the nodes allow.
 
 When nodes are re-run, only the recorded inputs (default ``sensors/*``) are fed, so their own
 outputs are not duplicated by the recorded ones; ``topics`` overrides this.
@@ -43,6 +48,8 @@ __all__ = [
     "quiesce",
     "build_nodes",
     "default_factories",
+    "TrackedWorkerPool",
+    "drain_work",
 ]
 
 log = logging.getLogger("usm_autonomy.io.replay")
@@ -64,6 +71,8 @@ class ReplayOptions:
     nodes: Sequence[str] = ()
     output_dir: Path | None = None  # None: no new recording
     progress: bool = False
+    lockstep: bool = True  # wait for the nodes' worker jobs after every message
+    workers: int | None = None  # worker threads; None = the config's daemon.workers (else 2)
     recording: RecordingSection = field(default_factory=lambda: RecordingSection(enabled=True))
     metadata: dict[str, str] = field(default_factory=dict)
 
@@ -99,6 +108,31 @@ async def settle(bus: Bus, max_yields: int = 200, stall_yields: int = 4) -> None
         else:
             stalled = 0
         last = queued
+
+
+class TrackedWorkerPool(WorkerPool):
+    """A worker pool that counts its running jobs (replay's lockstep waits for zero)."""
+
+    def __init__(self, max_workers: int = 2) -> None:
+        super().__init__(max_workers)
+        self.in_flight = 0
+
+    async def run(self, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        self.in_flight += 1
+        try:
+            return await super().run(fn, *args, **kwargs)
+        finally:
+            self.in_flight -= 1
+
+
+async def drain_work(bus: Bus, workers: TrackedWorkerPool, max_s: float = 60.0) -> None:
+    """Wait until no worker job runs and the bus has settled (outputs of the jobs taken)."""
+    t_end = time.perf_counter() + max_s
+    await settle(bus)
+    while workers.in_flight and time.perf_counter() < t_end:
+        await asyncio.sleep(0.0002)
+        if not workers.in_flight:
+            await settle(bus)
 
 
 def _queued(bus: Bus, name: str) -> int:
@@ -186,6 +220,13 @@ def default_factories() -> dict[str, Any]:
     return out
 
 
+def _config_workers(cfg: Any) -> int:
+    """The daemon's worker count of a config (2 without one): re-run nodes get the threads
+    they had in the run (native libraries may keep per-thread state)."""
+    n = getattr(getattr(getattr(cfg, "daemon", None), "daemon", None), "workers", 2)
+    return n if isinstance(n, int) and n >= 1 else 2
+
+
 _END = object()
 
 
@@ -229,6 +270,8 @@ async def replay(
     """Run one replay (see the module docstring); returns counts, duration and files."""
     if opts.rate is not None and not opts.rate > 0:
         raise ReplayError(f"--rate must be > 0, got {opts.rate}")
+    if opts.workers is not None and opts.workers < 1:
+        raise ReplayError(f"workers must be >= 1, got {opts.workers}")
     t_start = source.start_ns
     t0 = t_start + round((opts.t_from_s or 0.0) * NS_PER_S)
     t1 = source.end_ns if opts.t_to_s is None else t_start + round(opts.t_to_s * NS_PER_S)
@@ -248,7 +291,7 @@ async def replay(
 
     bus = Bus()
     clock = ReplayClock(t0)
-    workers = WorkerPool(2)
+    workers = TrackedWorkerPool(opts.workers or _config_workers(cfg))
     ctx = NodeContext(bus, clock, workers, logging.getLogger("usm_autonomy"))
     sup = Supervisor(ctx)
     summary = ReplaySummary()
@@ -320,7 +363,10 @@ async def replay(
                 bus.publish(item.topic, item.msg)
                 summary.messages += 1
                 summary.per_topic[item.topic.name] = summary.per_topic.get(item.topic.name, 0) + 1
-                await settle(bus)
+                if opts.lockstep and nodes:
+                    await drain_work(bus, workers)
+                else:
+                    await settle(bus)
             if progress is not None and time.perf_counter() - last_ui > 0.1:
                 last_ui = time.perf_counter()
                 done_s = (clock.now_ns() - t0) / NS_PER_S

@@ -112,14 +112,18 @@ def march(hf, meta, slope_grid, ox, oy, oz, dx, dy, dz, t_start, t_end):
 
     Steps are safe for a Lipschitz height field: the clearance c above the seabed shrinks at
     most at rate G |d_xy| + d_z, with G the largest slope within one block of the current block
-    (``slope_grid``, blocks of ``meta[7]`` cells), and a step never exceeds one block length.
+    (``slope_grid[..., 0]``, blocks of ``meta[7]`` cells), and a step never exceeds one block
+    length. Where the ray stays above the block's shallowest node (``slope_grid[..., 1]``, a
+    one-level min-depth map: the bilinear surface never rises above its nodes) until it leaves
+    the block, it skips to the block's exit in one step.
     """
     x0 = meta[0]
     y0 = meta[1]
     inv_cell = 1.0 / meta[2]
     hmin = meta[3]
     hmax = meta[4]
-    inv_block = 1.0 / (meta[2] * meta[7])
+    blk_m = meta[2] * meta[7]
+    inv_block = 1.0 / blk_m
     t = t_start
     # clip to the slab hmin <= z <= hmax
     if dz > 1e-9:
@@ -171,11 +175,30 @@ def march(hf, meta, slope_grid, ox, oy, oz, dx, dy, dz, t_start, t_end):
             return lo + (hi - lo) * c_lo / (c_lo - c_hi)
         if t >= t_end:
             return np.inf
-        bx = int((ox + t * dx - x0) * inv_block)
-        by = int((oy + t * dy - y0) * inv_block)
-        bx = min(max(bx, 0), nbx - 1)
-        by = min(max(by, 0), nby - 1)
-        step = c / (slope_grid[by, bx] * dxy + dzp)
+        fbx = (ox + t * dx - x0) * inv_block
+        fby = (oy + t * dy - y0) * inv_block
+        bx = min(max(int(fbx), 0), nbx - 1)
+        by = min(max(int(fby), 0), nby - 1)
+        if fbx >= 0.0 and fby >= 0.0 and fbx < nbx and fby < nby:
+            # min-depth skip: above the block's shallowest node all the way to its exit
+            te = np.inf
+            if dx > 1e-12:
+                te = (x0 + (bx + 1) * blk_m - ox) / dx
+            elif dx < -1e-12:
+                te = (x0 + bx * blk_m - ox) / dx
+            if dy > 1e-12:
+                te = min(te, (y0 + (by + 1) * blk_m - oy) / dy)
+            elif dy < -1e-12:
+                te = min(te, (y0 + by * blk_m - oy) / dy)
+            z_deep = oz + (te if dz > 0.0 else t) * dz
+            if z_deep < slope_grid[by, bx, 1]:
+                t = max(te, t) + 1e-6
+                if t > t_end:
+                    t = t_end
+                t_prev = t  # no crossing before t: a hit at the next sample is at t
+                c_prev = 0.0
+                continue
+        step = c / (slope_grid[by, bx, 0] * dxy + dzp)
         if step > max_step:
             step = max_step
         min_step = 0.01 + 0.006 * t

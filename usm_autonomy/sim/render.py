@@ -4,7 +4,7 @@
 (:mod:`usm_autonomy.sim.raycast`), which also applies the camera's response in the same pass:
 marine snow (world-fixed particles drifting in a periodic box around the camera, lit by the lamp
 and daylight, depth tested), the exposure gain, photon and read noise, gamma encoding and
-quantisation to uint8 RGB or grey. Auto-exposure meters a render of every 8th pixel first.
+quantisation to uint8 RGB or grey. Auto-exposure meters a render of every 16th pixel first.
 With motion blur on, a second kernel integrates over the shutter time instead (each pixel is
 re-projected through the camera poses at shutter open and close using its depth). Along with
 the image the renderer returns the z-depth and the instance-label buffers used for ground truth
@@ -29,13 +29,31 @@ from usm_autonomy.sim.scenarios import CameraModelSection
 from usm_autonomy.sim.textures import TEX_CAUSTIC
 from usm_autonomy.sim.world import World
 
-__all__ = ["FrameOutput", "Renderer", "SNOW_BOX_M"]
+__all__ = ["FrameOutput", "Renderer", "SNOW_BOX_M", "block_shallowest"]
 
 SNOW_BOX_M = 6.0
 _NOISE_LEN = 1 << 20
-METER_STRIDE = 8  # exposure metering renders every 8th pixel first
+METER_STRIDE = 16  # exposure metering renders every 16th pixel (of rows and columns) first
 SLOPE_BLOCK = 8  # cells per block of the marching slope bound
 LUT_PER_M = 100.0  # range / depth resolution of the attenuation tables (1 cm)
+#: caustic tiles by id of the world's caustic texture: (texture, t_s, tile); the texture is kept
+#: referenced so its id stays unique while the entry lives
+_CAUSTIC_SHARED: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}
+
+
+def block_shallowest(depth: np.ndarray, block: int, shape: tuple[int, ...]) -> np.ndarray:
+    """Shallowest node depth of each ``block`` x ``block`` cell block of a height field (its
+    nodes bB .. (b + 1)B inclusive), shape ``shape``, rounded down to float32: a bilinear
+    surface lies at or below this depth everywhere in the block (the march's skip test)."""
+    ny, nx = depth.shape
+    nby, nbx = int(shape[0]), int(shape[1])
+    pad = np.full((nby * block + 1, nbx * block + 1), np.inf)
+    h, w = min(ny, pad.shape[0]), min(nx, pad.shape[1])
+    pad[:h, :w] = depth[:h, :w]
+    win = np.lib.stride_tricks.sliding_window_view(pad, (block + 1, block + 1))
+    out = win[::block, ::block].min(axis=(2, 3))[:nby, :nbx]
+    out32 = out.astype(np.float32)
+    return np.where(out32 > out, np.nextafter(out32, np.float32(-np.inf)), out32)
 
 
 @dataclass(frozen=True)
@@ -160,7 +178,11 @@ class Renderer:
             [hf.x0, hf.y0, hf.cell, float(hf.depth.min()), float(hf.depth.max()),
              hf.max_slope * 1.05 + 1e-3, 1.0 if world.hf_enabled else 0.0, float(SLOPE_BLOCK)]
         )
-        self._hf_slope = hf.block_slopes(SLOPE_BLOCK)
+        slope = hf.block_slopes(SLOPE_BLOCK)
+        self._hf_slope = np.ascontiguousarray(
+            np.stack([slope, block_shallowest(hf.depth, SLOPE_BLOCK, slope.shape)], axis=-1),
+            np.float32,
+        )
         data, levels, info, texel = world.packed_textures
         self._tex = (data, levels, info, texel)
         self._prims = np.ascontiguousarray(world.prims, np.float64)
@@ -178,12 +200,16 @@ class Renderer:
              rng.uniform(0.005, 0.02, n_snow)]
         )
         self._snow_size = rng.uniform(0.0008, 0.003, n_snow)
-        base = world.atlas.images[TEX_CAUSTIC][..., 0].astype(np.float32) / 128.0
+        self._caustic_src = world.atlas.images[TEX_CAUSTIC]
+        base = self._caustic_src[..., 0].astype(np.float32) / 128.0
         self._caustic_base = base
+        self._caustic_base_t = np.ascontiguousarray(base.T)
         self._caustic_flat = np.ones((2, 2), np.float32)
         self._caustic_cache: tuple[float, np.ndarray] | None = None
         self._lut_base: np.ndarray | None = None
         self._lut_z = np.zeros((1, 3), np.float32)
+        self._lut_last: tuple[float, np.ndarray] | None = None
+        self._sigma_last: tuple[float, np.ndarray] | None = None
         self._dn = np.arange(4097) / LUT_STEP
         self._gamma_lut = 255.0 * np.clip(self._dn / 255.0, 0.0, 1.0) ** (1.0 / 2.2)
 
@@ -196,9 +222,15 @@ class Renderer:
     def sigma_lut(self, gain: float) -> np.ndarray:
         """Noise sigma (DN, linear) per signal level; analogue gain amplifies read and photon
         noise."""
+        last = self._sigma_last
+        if last is not None and last[0] == gain:
+            return last[1]
         cs = self.cam_sec
         amp = 1.0 + max(gain / max(cs.exposure, 1e-9) - 1.0, 0.0) / 10.0
-        return np.sqrt(amp * (cs.read_noise**2 + cs.shot_noise**2 * self._dn))
+        lut = np.sqrt(amp * (cs.read_noise**2 + cs.shot_noise**2 * self._dn))
+        lut.setflags(write=False)
+        self._sigma_last = (gain, lut)
+        return lut
 
     def gain(self, radiance: np.ndarray, stride: int = 7) -> float:
         """Exposure gain: fixed, or metered on a frame (its median luminance to mid-grey),
@@ -242,8 +274,12 @@ class Renderer:
         """Per-frame tables of the formation model (see ``raycast.cast_frame``).
 
         The range table only scales its veiling-light columns with the daylight at the camera;
-        the daylight-versus-depth table is absolute and built once.
+        the daylight-versus-depth table is absolute and built once. The last range table is
+        kept (the metering and the full render of a frame share it).
         """
+        last = self._lut_last
+        if last is not None and last[0] == cam_depth:
+            return last[1], self._lut_z
         if self._lut_base is None:
             o = self.optics
             n = int(np.ceil(self.max_range_m * LUT_PER_M)) + 1
@@ -263,6 +299,8 @@ class Renderer:
         lut_t = self._lut_base.copy()
         veil = (self.optics.b_inf * self.optics.daylight(cam_depth)).astype(np.float32)
         lut_t[:, 3:6] *= veil[None, :]
+        lut_t.setflags(write=False)
+        self._lut_last = (cam_depth, lut_t)
         return lut_t, self._lut_z
 
     def warm_up(self) -> None:
@@ -281,18 +319,33 @@ class Renderer:
                            np.empty((8, 8, 3), np.uint8))
 
     def caustic_tile(self, t_s: float) -> np.ndarray:
-        """Caustic pattern over one metre at time ``t_s``: two drifting, crossed layers."""
+        """Caustic pattern over one metre at time ``t_s``: two drifting, crossed layers.
+
+        The tile depends only on the world's caustic texture and the time, so the renderers of
+        one world (the stereo pair, triggered together) share it through a small cache.
+        """
         if self.optics.caustics <= 0.0:
             return self._caustic_flat
         cached = self._caustic_cache
         if cached is not None and cached[0] == t_s:
             return cached[1]
-        n = self._caustic_base.shape[0]
-        a = np.roll(self._caustic_base, (int(0.4 * 0.06 * t_s * n), int(0.06 * t_s * n)), (0, 1))
-        b = np.roll(self._caustic_base.T, (int(0.7 * 0.05 * t_s * n), -int(0.05 * t_s * n)),
-                    (0, 1))
-        c = a * b
-        tile = np.ascontiguousarray(c / c.mean(), np.float32)
+        key = id(self._caustic_src)
+        shared = _CAUSTIC_SHARED.get(key)
+        if shared is not None and shared[0] is self._caustic_src and shared[1] == t_s:
+            tile = shared[2]
+        else:
+            n = self._caustic_base.shape[0]
+            a = np.roll(self._caustic_base, (int(0.4 * 0.06 * t_s * n), int(0.06 * t_s * n)),
+                        (0, 1))
+            b = np.roll(self._caustic_base_t, (int(0.7 * 0.05 * t_s * n), -int(0.05 * t_s * n)),
+                        (0, 1))
+            np.multiply(a, b, out=a)
+            a /= a.mean()
+            tile = a
+            tile.setflags(write=False)
+            if len(_CAUSTIC_SHARED) >= 8 and key not in _CAUSTIC_SHARED:
+                _CAUSTIC_SHARED.pop(next(iter(_CAUSTIC_SHARED)), None)
+            _CAUSTIC_SHARED[key] = (self._caustic_src, t_s, tile)
         self._caustic_cache = (t_s, tile)
         return tile
 
@@ -373,7 +426,7 @@ class Renderer:
         """Render the camera at pose ``T_w_c`` (4, 4) at time ``t_s``.
 
         ``shutter`` = (T_w_c at shutter open, T_w_c at shutter close) enables motion blur.
-        Auto-exposure meters a render of every 8th pixel first (no snow, no noise).
+        Auto-exposure meters a render of every 16th pixel first (no snow, no noise).
         """
         gain = self.cam_sec.exposure
         if self.cam_sec.auto_exposure:
