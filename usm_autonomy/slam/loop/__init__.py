@@ -1,0 +1,1 @@
+"""Place recognition, loop closing, relocalisation, map reuse and localisation mode."""
