@@ -15,7 +15,14 @@ import cv2
 import numpy as np
 
 from usm_autonomy.slam.frontend import FrontendConfig, StereoFrontend
+from usm_autonomy.slam.local_mapping import (
+    KeyframeObs,
+    LocalMap,
+    LocalMappingConfig,
+    local_bundle_adjustment,
+)
 from usm_autonomy.slam.preintegration import Preintegrated
+from usm_autonomy.slam.so3 import exp_so3
 
 H, W = 482, 644
 
@@ -42,6 +49,33 @@ def _frame(canvas: np.ndarray, k: int, disparity_px: float) -> tuple[np.ndarray,
     M2[:, 2] += M[:, 0] * disparity_px
     right = cv2.warpAffine(canvas, cv2.invertAffineTransform(M2), (W, H), flags=cv2.INTER_LINEAR)
     return left, right
+
+
+def _ba_times(runs: int, n_pts: int = 250) -> np.ndarray:
+    """Seconds per windowed BA (7 keyframes, ``n_pts`` stereo points, perturbed poses)."""
+    f, c, b = 400.0, (322.0, 241.0), 0.12
+    out = []
+    for seed in range(runs):
+        rng = np.random.default_rng(seed)
+        P = np.column_stack(
+            [rng.uniform(-2, 2, n_pts), rng.uniform(-1.5, 1.5, n_pts), rng.uniform(1, 4, n_pts)]
+        )
+        lm = LocalMap()
+        for k in range(7):
+            R_wc = exp_so3(rng.normal(0, 0.01, 3)) if k else np.eye(3)
+            p_wc = np.array([0.1 * k, 0.0, 0.0]) + (rng.normal(0, 0.01, 3) if k else 0.0)
+            R_true, p_true = np.eye(3), np.array([0.1 * k, 0.0, 0.0])
+            pc = (P - p_true) @ R_true
+            u = f * pc[:, 0] / pc[:, 2] + c[0]
+            v = f * pc[:, 1] / pc[:, 2] + c[1]
+            uv = np.column_stack([u, v]) + rng.normal(0, 0.5, (n_pts, 2))
+            ur = u - f * b / pc[:, 2]
+            lm.add_keyframe(KeyframeObs(k, k, R_wc, p_wc, np.arange(n_pts), uv, ur))
+        job = lm.job({i: P[i] + rng.normal(0, 0.02, 3) for i in range(n_pts)}, 1)
+        assert job is not None
+        res = local_bundle_adjustment(job, f, f, c[0], c[1], b, LocalMappingConfig())
+        out.append(res.seconds)
+    return np.array(out)
 
 
 def main() -> int:
@@ -102,6 +136,12 @@ def main() -> int:
     print(
         f"preintegration of 6 IMU samples (one frame at 125 Hz / 20.83 Hz): "
         f"median {np.median(pim_t):.1f} us"
+    )
+    ba = 1e3 * _ba_times(30)
+    print(
+        f"local BA, 7 keyframes x 250 stereo points: mean {ba.mean():.1f} ms, p99 "
+        f"{np.percentile(ba, 99):.1f} ms   target < 48 ms (keyframe every frame at 20.83 Hz)  "
+        f"{verdict(float(np.percentile(ba, 99)) < 48.0)}"
     )
     if args.euroc:
         import tempfile

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from usm_autonomy.core.geometry import rot_to_quat
 from usm_autonomy.core.messages import SlamStatus
 from usm_autonomy.slam.evaluation import align_trajectory, ate, end_pose_score, quat_to_rot_batch
+from usm_autonomy.slam.local_mapping import LocalMappingConfig
 from usm_autonomy.slam.odometry import OdometryConfig, StereoCamera, StereoOdometry
 from usm_autonomy.slam.so3 import exp_so3, log_so3
 from usm_autonomy.slam.trajectory_io import Trajectory
@@ -68,8 +70,9 @@ def _sequence(n: int, rate_hz: float = 20.0):
         )
 
 
-def _run(n: int, mode: str, black: set[int] = frozenset()):  # type: ignore[assignment]
-    odo = StereoOdometry(CAM, OdometryConfig(mode=mode))  # type: ignore[arg-type]
+def _run(n: int, mode: str, black: set[int] = frozenset(), local_ba: bool = True):  # type: ignore[assignment]
+    lm = LocalMappingConfig(enabled=local_ba, threaded=False)
+    odo = StereoOdometry(CAM, OdometryConfig(mode=mode, local_mapping=lm))  # type: ignore[arg-type]
     est, gt, states = [], [], []
     for k, (t_ns, R, p, left, right) in enumerate(_sequence(n)):
         if mode == "stereo_inertial":
@@ -102,7 +105,8 @@ def _run(n: int, mode: str, black: set[int] = frozenset()):  # type: ignore[assi
 
 
 def test_stereo_odometry_accuracy_and_states() -> None:
-    odo, est, gt, states = _run(50, "stereo")
+    # the tracker alone (motion-only BA); the windowed BA is checked in the next test
+    odo, est, gt, states = _run(50, "stereo", local_ba=False)
     assert states[0] is SlamStatus.INITIALISING
     assert all(s is SlamStatus.TRACKING for s in states[1:])
     assert len(est) == 50
@@ -117,6 +121,18 @@ def test_stereo_odometry_accuracy_and_states() -> None:
     msg = odo.odometry(1)
     assert msg.frame_id == "map" and msg.q_wb.shape == (4,)
     assert odo.slam_state(1).status is SlamStatus.TRACKING
+
+
+@pytest.mark.slow
+def test_stereo_odometry_with_local_bundle_adjustment() -> None:
+    odo, est, gt, states = _run(50, "stereo")
+    assert all(s is SlamStatus.TRACKING for s in states[1:])
+    assert ate(est, gt).rmse < 0.02
+    # measured 3.0 % here against 2.5 % without it: the windowed BA does not improve this
+    # scene (see docs/slam.md); the bound catches a broken adjustment, not a tuned one
+    assert end_pose_score(est, gt).drift_percent < 4.0
+    assert len(odo.mapper.seconds) >= 2 and odo.local_map.order
+    assert any(odo.local_map.covisibility.values())
 
 
 def test_lost_and_recovery_on_black_frames() -> None:

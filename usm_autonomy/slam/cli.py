@@ -6,7 +6,12 @@ two directories it evaluates every sequence and prints tables shaped like thesis
 folder ``<seq>/``); ``EST`` holds ``<mode>/<seq>.txt`` (one column per mode) or ``<seq>.txt``
 (one column). A missing estimate prints ``X`` (lost / failed, as in the thesis).
 
-``slam run DATA --out TRAJ.txt`` runs the stereo(-inertial) odometry on an EuRoC ASL folder.
+``slam run DATA --out TRAJ.txt [--mode M]`` runs the odometry on an EuRoC ASL folder.
+
+``slam table --out DIR [--modes ...] [--sequences ...] [--duration S]`` exports (or reuses)
+the nine simulated pool sequences of table 9.1, runs every mode, evaluates against the
+simulator's ground truth and prints the table-9.2-shaped results (also written to
+``DIR/table.txt`` and ``DIR/table.md``).
 """
 
 from __future__ import annotations
@@ -15,13 +20,15 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["register", "eval_handler", "run_handler"]
+__all__ = ["register", "eval_handler", "run_handler", "table_handler"]
+
+_MODES = ("stereo_inertial", "stereo", "mono_inertial", "mono")
 
 _GT_SUFFIXES = (".txt", ".tum", ".csv")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``slam eval`` and ``slam run``."""
+    """Add ``slam eval``, ``slam run`` and ``slam table``."""
     slam = subparsers.add_parser("slam", help="visual-inertial odometry tools")
     sub = slam.add_subparsers(dest="slam_command", required=True)
 
@@ -42,13 +49,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     ev.set_defaults(func=eval_handler)
 
-    rn = sub.add_parser("run", help="run stereo(-inertial) odometry on an EuRoC ASL folder")
+    rn = sub.add_parser("run", help="run the odometry on an EuRoC ASL folder")
     rn.add_argument("data", help="EuRoC ASL folder (with mav0/ or cam0/ cam1/ imu0/)")
     rn.add_argument("--out", required=True, help="output TUM trajectory file")
-    rn.add_argument("--mode", choices=("stereo", "stereo_inertial"), default="stereo_inertial")
+    rn.add_argument("--mode", choices=_MODES, default="stereo_inertial")
     rn.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
     rn.add_argument("--features", type=int, default=300, help="tracked feature budget")
+    rn.add_argument("--no-local-ba", action="store_true", help="disable local mapping BA")
     rn.set_defaults(func=run_handler)
+
+    tb = sub.add_parser("table", help="all pool sequences x all modes, table 9.2 layout")
+    tb.add_argument("--out", required=True, help="work folder (data cache, trajectories)")
+    tb.add_argument("--modes", nargs="+", choices=_MODES, default=list(_MODES))
+    tb.add_argument("--sequences", nargs="+", default=None, help="subset (default: all nine)")
+    tb.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="cut sequences to S seconds (default: full)",
+    )
+    tb.add_argument("--features", type=int, default=300, help="tracked feature budget")
+    tb.add_argument("--workers", type=int, default=2, help="simulator export workers")
+    tb.add_argument(
+        "--mono-scale-frames",
+        type=int,
+        default=100,
+        help="mono: poses used to fit the scale of the end-pose score ('GT scaled')",
+    )
+    tb.add_argument("--no-local-ba", action="store_true", help="disable local mapping BA")
+    tb.set_defaults(func=table_handler)
 
 
 def _print_single(args: argparse.Namespace) -> int:
@@ -187,9 +216,55 @@ def run_handler(args: argparse.Namespace) -> int:
             mode=args.mode,
             max_frames=args.max_frames,
             n_features=args.features,
+            local_ba=not getattr(args, "no_local_ba", False),
         )
     except RunnerError as exc:
         print(f"slam run: {exc}", file=sys.stderr)
         return 2
     print(summary)
+    return 0
+
+
+def table_handler(args: argparse.Namespace) -> int:
+    """``slam table``: the table-9.2 experiment over the simulated pool sequences."""
+    from usm_autonomy.slam.table import (
+        SEQUENCES,
+        TableError,
+        data_tag,
+        format_markdown,
+        format_rows,
+        run_table,
+    )
+
+    out = Path(args.out)
+    seqs = tuple(args.sequences) if args.sequences else SEQUENCES
+    try:
+        if args.workers < 1:
+            raise TableError("--workers must be >= 1")
+        out.mkdir(parents=True, exist_ok=True)
+        rows = run_table(
+            out,
+            seqs,
+            args.modes,
+            args.duration,
+            args.features,
+            args.workers,
+            args.mono_scale_frames,
+            log=lambda m: print(m, file=sys.stderr, flush=True),
+            local_ba=not args.no_local_ba,
+        )
+    except (TableError, OSError) as exc:
+        print(f"slam table: {exc}", file=sys.stderr)
+        return 2
+    head = (
+        f"Pool sequences ({data_tag(args.duration)}), {args.features} features; end-pose "
+        "score section 9.2.1 (mono: Sim(3), GT scaled); X = failed\n"
+    )
+    text = head + format_rows(rows)
+    notes = [f"{r.seq} {r.mode}: {r.note or r.error}" for r in rows if r.note or r.error]
+    if notes:
+        text += "\n".join(notes) + "\n"
+    (out / "table.txt").write_text(text, encoding="utf-8")
+    (out / "table.md").write_text(format_markdown(rows), encoding="utf-8")
+    print(text, end="")
     return 0

@@ -13,10 +13,20 @@ Per frame (thesis section 8.1.4 / 8.2.1, with KLT tracks instead of ORB matching
    keyframe's points, or ``max_frames_between_kf``), stereo triangulation of new points and
    ORB descriptors of the keyframe's features (kept for place recognition).
 
-State machine: ``not_initialised`` -> ``initialising`` (first stereo keyframe, and in
-stereo-inertial mode gravity alignment from the accelerometer) -> ``tracking`` -> ``lost``
+Modes (``OdometryConfig.mode``): ``stereo``, ``stereo_inertial`` (default), ``mono`` (left
+camera only, scale-ambiguous: two-view initialisation of :mod:`usm_autonomy.slam.mono_init`,
+the translation normalised to a median depth of 1) and ``mono_inertial`` (the thesis's mode:
+mono tracking, metric scale, gravity and gyro bias from the inertial initialisation of
+:mod:`usm_autonomy.slam.inertial_init`, retried on every keyframe with the failed criterion
+as the state's reason until it succeeds). New points come from stereo matches and, for
+features without one (mono, or a dropped right image), from temporal triangulation between
+the first keyframe that saw them and the current one.
+
+State machine: ``not_initialised`` -> ``initialising`` (first stereo keyframe or a successful
+two-view initialisation; in the inertial modes gravity alignment from the accelerometer, and
+in mono-inertial mode until the inertial initialisation succeeds) -> ``tracking`` -> ``lost``
 (too few inliers; the pose is dead-reckoned and a new local map is started on the next frame
-with enough stereo points).
+with enough stereo points, or by a new two-view initialisation in the mono modes).
 """
 
 from __future__ import annotations
@@ -37,8 +47,21 @@ from usm_autonomy.slam.frontend import (
     orb_descriptors,
     triangulate_rectified,
 )
+from usm_autonomy.slam.inertial_init import (
+    InertialInit,
+    InertialInitConfig,
+    align_visual_inertial,
+)
+from usm_autonomy.slam.local_mapping import (
+    BaResult,
+    KeyframeObs,
+    LocalMap,
+    LocalMapper,
+    LocalMappingConfig,
+)
+from usm_autonomy.slam.mono_init import TwoView, triangulate_views, two_view_init
 from usm_autonomy.slam.preintegration import Preintegrated
-from usm_autonomy.slam.so3 import exp_so3
+from usm_autonomy.slam.so3 import exp_so3, log_so3
 
 __all__ = [
     "StereoCamera",
@@ -49,7 +72,7 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
-Mode = Literal["stereo", "stereo_inertial"]
+Mode = Literal["stereo", "stereo_inertial", "mono", "mono_inertial"]
 
 CHI2_STEREO = 7.815  # 95 % of chi-square with 3 DoF
 CHI2_MONO = 5.991  # 2 DoF
@@ -87,7 +110,11 @@ class OdometryConfig:
     orb_on_keyframes: bool = True
     keyframes_kept: int = 50
     gravity_m_s2: float = 9.81
+    min_parallax_deg: float = 1.0  # temporal triangulation / two-view initialisation
+    init_min_shift_px: float = 20.0  # mono: median feature motion before two-view init
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    inertial_init: InertialInitConfig = field(default_factory=InertialInitConfig)
+    local_mapping: LocalMappingConfig = field(default_factory=LocalMappingConfig)
 
 
 @dataclass
@@ -102,6 +129,7 @@ class FrameResult:
     n_map_points: int
     is_keyframe: bool
     reason: str = ""
+    metric: bool = True  # False while the scale is unknown (mono; mono-inertial before init)
 
 
 def optimise_pose(
@@ -196,7 +224,7 @@ def _gravity_aligned_rotation(f_b: FloatArray) -> FloatArray:
 
 
 class StereoOdometry:
-    """Stereo or stereo-inertial odometry over rectified frames and (optionally) IMU samples."""
+    """Stereo, stereo-inertial, mono or mono-inertial odometry over rectified frames."""
 
     def __init__(
         self, cam: StereoCamera, cfg: OdometryConfig | None = None, frame_id: str = "map"
@@ -205,8 +233,11 @@ class StereoOdometry:
         self.cfg = cfg or OdometryConfig()
         self.frame_id = frame_id
         self.frontend = StereoFrontend(self.cfg.frontend)
+        self.mono = self.cfg.mode.startswith("mono")
+        self.inertial = self.cfg.mode.endswith("_inertial")
         self.status = SlamStatus.NOT_INITIALISED
         self.reason = "no frame yet"
+        self._K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
         self._map: dict[int, FloatArray] = {}
         self._R_wc = np.eye(3)
         self._p_wc = np.zeros(3)
@@ -217,7 +248,27 @@ class StereoOdometry:
         self._frames_since_kf = 0
         self._kf_points = 0
         self._v_m = np.zeros(3)
+        self._bg = np.zeros(3)
+        #: first keyframe observation (R_wc, p_wc, uv) of features not yet in the map
+        self._first_obs: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        # mono two-view initialisation: reference frame (t, ids, uv, R_wc, p_wc, image, frames)
+        self._ref: tuple[int, npt.NDArray[np.int64], FloatArray, FloatArray, FloatArray,
+                         npt.NDArray[np.uint8], int] | None = None  # fmt: skip
+        # mono-inertial: keyframes (t, R_wb, p_wc) waiting for the inertial initialisation
+        self._vi_kfs: list[tuple[int, FloatArray, FloatArray]] = []
+        self._imu_hist: deque[tuple[int, FloatArray, FloatArray]] = deque(maxlen=125 * 40)
+        self._map_t_ns: int | None = None
+        self.scale_known = not self.mono
+        self.inertial_result: InertialInit | None = None
+        self.init_note = ""
         self.n_keyframes = 0
+        #: local mapping: covisibility graph / culling (``local_map``), windowed BA (``mapper``)
+        self.local_map = LocalMap(self.cfg.local_mapping)
+        self.mapper = LocalMapper(
+            cam.fx, cam.fy, cam.cx, cam.cy, cam.baseline_m, self.cfg.local_mapping
+        )
+        self._epoch = 0  # bumped when the map is restarted or rescaled: stale BA results dropped
+        self._job_epoch = -1
         #: recent keyframes (pose, map-point ids) and their ORB descriptors (for loop closure)
         self.keyframes: deque[Keyframe] = deque(maxlen=self.cfg.keyframes_kept)
         self.keyframe_orb: deque[tuple[int, npt.NDArray[np.int64], npt.NDArray[np.uint8]]] = deque(
@@ -233,14 +284,22 @@ class StereoOdometry:
         a = np.asarray(acc_m_s2, dtype=np.float64).reshape(3)
         if np.all(np.isfinite(w)) and np.all(np.isfinite(a)):
             self._imu.append((int(t_ns), w, a))
+            if self.mono and self.inertial and not self.scale_known:
+                self._imu_hist.append((int(t_ns), w, a))
 
-    def _imu_between(self, t0: int, t1: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-        s = [x for x in self._imu if t0 <= x[0] < t1]
+    @staticmethod
+    def _samples_between(
+        buf: deque[tuple[int, FloatArray, FloatArray]], t0: int, t1: int
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        s = [x for x in buf if t0 <= x[0] < t1]
         if not s:
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
         ts = np.array([x[0] for x in s] + [t1], dtype=np.int64)
         dt = np.diff(ts).astype(np.float64) * 1e-9
         return np.array([x[1] for x in s]), np.array([x[2] for x in s]), dt
+
+    def _imu_between(self, t0: int, t1: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return self._samples_between(self._imu, t0, t1)
 
     # ---- helpers ------------------------------------------------------------------------
     def _body_pose(self) -> tuple[FloatArray, FloatArray]:
@@ -262,25 +321,140 @@ class StereoOdometry:
         pw = pc[good] @ self._R_wc.T + self._p_wc
         for fid, p in zip(f.ids[ok][good], pw, strict=True):
             self._map[int(fid)] = p
+            self._first_obs.pop(int(fid), None)
         return int(good.sum())
 
-    def _add_keyframe(self, t_ns: int, f: StereoFeatures, left: npt.NDArray[np.uint8]) -> None:
+    def _triangulate_temporal(self, f: StereoFeatures) -> int:
+        """Points from the first keyframe observation and this frame (mono / no stereo match)."""
+        alive = {int(i) for i in f.ids}
+        for k in [k for k in self._first_obs if k not in alive]:
+            del self._first_obs[k]
+        rows = [k for k, i in enumerate(f.ids) if int(i) not in self._map]
+        # stereo modes: temporal points only as the fallback for a frame without stereo matches
+        # (dropped right image); stereo points are the better ones when they exist
+        use = self.mono or not np.any(np.isfinite(f.disparity_px))
+        have = [k for k in rows if use and int(f.ids[k]) in self._first_obs]
+        n_new = 0
+        if have:
+            obs = [self._first_obs[int(f.ids[k])] for k in have]
+            R0 = np.array([o[0] for o in obs])
+            p0 = np.array([o[1] for o in obs])
+            uv0 = np.array([o[2] for o in obs])
+            pw, ok = triangulate_views(
+                R0, p0, uv0, self._R_wc, self._p_wc, f.uv[have], self._K,
+                self.cfg.min_parallax_deg,
+            )  # fmt: skip
+            depth = (pw - self._p_wc) @ self._R_wc[:, 2]
+            ok &= depth < self.cfg.max_depth_m * (1.0 if self.scale_known else 1e3)
+            for k, good, p in zip(have, ok, pw, strict=True):
+                if good:
+                    fid = int(f.ids[k])
+                    self._map[fid] = p
+                    del self._first_obs[fid]
+                    n_new += 1
+        for k in rows:
+            fid = int(f.ids[k])
+            if fid not in self._first_obs and fid not in self._map:
+                self._first_obs[fid] = (self._R_wc.copy(), self._p_wc.copy(), f.uv[k].copy())
+        return n_new
+
+    def _add_keyframe(
+        self,
+        t_ns: int,
+        f_ids: npt.NDArray[np.int64],
+        uv: FloatArray,
+        left: npt.NDArray[np.uint8],
+        R_wc: FloatArray | None = None,
+        p_wc: FloatArray | None = None,
+        disparity_px: FloatArray | None = None,
+    ) -> None:
         """Record a keyframe: pose, observed map points and (optionally) ORB descriptors."""
         T = np.eye(4)
-        T[:3, :3], T[:3, 3] = self._R_wc, self._p_wc
-        pids = np.array([int(i) for i in f.ids if int(i) in self._map], dtype=np.int64)
+        T[:3, :3] = self._R_wc if R_wc is None else R_wc
+        T[:3, 3] = self._p_wc if p_wc is None else p_wc
+        in_map = np.array([int(i) in self._map for i in f_ids], dtype=bool)
+        pids = f_ids[in_map].astype(np.int64)
         self.keyframes.append(Keyframe(t_ns, self.n_keyframes, T, pids))
-        if self.cfg.orb_on_keyframes and f.ids.size:
-            idx, desc = orb_descriptors(left, f.uv)
-            self.keyframe_orb.append((self.n_keyframes, f.ids[idx], desc))
+        if self.cfg.local_mapping.enabled:
+            disp = np.full(f_ids.size, np.nan) if disparity_px is None else disparity_px
+            self.local_map.add_keyframe(
+                KeyframeObs(
+                    self.n_keyframes, t_ns, T[:3, :3].copy(), T[:3, 3].copy(), pids,
+                    uv[in_map].copy(), uv[in_map, 0] - disp[in_map],
+                )
+            )  # fmt: skip
+        if self.cfg.orb_on_keyframes and f_ids.size:
+            idx, desc = orb_descriptors(left, uv)
+            self.keyframe_orb.append((self.n_keyframes, f_ids[idx], desc))
         self.n_keyframes += 1
+        if self.mono and self.inertial and not self.scale_known:
+            R_wb = T[:3, :3] @ self.cam.R_bc.T
+            self._vi_kfs.append((t_ns, R_wb, T[:3, 3].copy()))
+
+    def _local_mapping(self) -> None:
+        """After a keyframe: cull points and keyframes, start the windowed adjustment."""
+        lm = self.local_map
+        bad = lm.points_to_cull(set(self._map))
+        for pid in bad:
+            self._map.pop(pid, None)
+        if bad:
+            self.frontend.drop(np.asarray(bad, dtype=np.int64))
+            lm.forget_points(bad)
+        lm.cull_keyframes()
+        n_fixed = self.cfg.local_mapping.n_fixed + (1 if self.mono else 0)
+        job = lm.job(self._map, n_fixed)
+        if job is not None and self.mapper.submit(job):
+            self._job_epoch = self._epoch
+
+    def _apply_ba(self, res: BaResult) -> None:
+        """Adopt adjusted points and poses; the current pose follows the newest keyframe."""
+        if self._job_epoch != self._epoch:
+            return  # the map was restarted or rescaled meanwhile
+        retired = self.local_map.retired
+        for pid, p in res.points.items():
+            if pid in self._map:
+                self._map[pid] = p
+            elif pid in retired:
+                retired[pid] = p
+        if res.outliers:
+            bad = [pid for pid in res.outliers if self._map.pop(pid, None) is not None]
+            for pid in res.outliers:
+                retired.pop(pid, None)
+            self.frontend.drop(np.asarray(bad, dtype=np.int64))
+            self.local_map.forget_points(bad)
+        newest = max(res.R_wc)
+        old = self.local_map.kfs.get(newest)
+        if old is not None:
+            R_corr = res.R_wc[newest] @ old.R_wc.T
+            self._p_wc = R_corr @ (self._p_wc - old.p_wc) + res.p_wc[newest]
+            self._R_wc = _orthonormalise(R_corr @ self._R_wc)
+        for kf_id, R in res.R_wc.items():
+            kf = self.local_map.kfs.get(kf_id)
+            if kf is not None:
+                kf.R_wc, kf.p_wc = R, res.p_wc[kf_id]
+        for n, kf in enumerate(self.keyframes):
+            if kf.kf_id in res.R_wc:
+                T = kf.T_map_cam.copy()
+                T[:3, :3], T[:3, 3] = res.R_wc[kf.kf_id], res.p_wc[kf.kf_id]
+                self.keyframes[n] = Keyframe(kf.t_ns, kf.kf_id, T, kf.point_ids, kf.image)
+
+    def _reset_local_map(self) -> None:
+        self.mapper.join()
+        self.mapper.poll()
+        self.local_map = LocalMap(self.cfg.local_mapping)
+        self._epoch += 1
 
     def _result(self, t_ns: int, n_in: int, kf: bool) -> FrameResult:
         R_wb, p_wb = self._body_pose()
-        return FrameResult(t_ns, self.status, R_wb, p_wb, n_in, len(self._map), kf, self.reason)
+        return FrameResult(
+            t_ns, self.status, R_wb, p_wb, n_in, len(self._map), kf, self.reason,
+            self.scale_known,
+        )  # fmt: skip
 
     def _start_map(self, f: StereoFeatures, t_ns: int, left: npt.NDArray[np.uint8]) -> FrameResult:
         self._map.clear()
+        self._first_obs.clear()
+        self._reset_local_map()
         n = self._triangulate_new(f)
         if n < self.cfg.min_init_points:
             self._map.clear()
@@ -292,23 +466,147 @@ class StereoOdometry:
         self.reason = f"map started with {n} points"
         self._frames_since_kf = 0
         self._kf_points = n
-        self._add_keyframe(t_ns, f, left)
+        self._triangulate_temporal(f)
+        self._add_keyframe(t_ns, f.ids, f.uv, left, disparity_px=f.disparity_px)
         return self._result(t_ns, n, True)
+
+    def _start_map_mono(
+        self, f: StereoFeatures, t_ns: int, left: npt.NDArray[np.uint8]
+    ) -> FrameResult:
+        """Two-view initialisation against a reference frame (thesis section 9.2.3)."""
+        self._map.clear()
+        self._first_obs.clear()
+        ref = self._ref
+        if ref is not None:
+            pos = {int(i): k for k, i in enumerate(ref[1])}
+            rows = [k for k, i in enumerate(f.ids) if int(i) in pos]
+            if len(rows) < max(self.cfg.min_init_points, 0.5 * len(ref[1])):
+                ref = None
+        if ref is None:
+            self._ref = (t_ns, f.ids.copy(), f.uv.copy(), self._R_wc.copy(), self._p_wc.copy(),
+                         left, 0)  # fmt: skip
+            if self.status is not SlamStatus.LOST:
+                self.status = SlamStatus.NOT_INITIALISED
+            self.reason = f"mono init: reference frame with {f.ids.size} features"
+            return self._result(t_ns, 0, False)
+        t_ref, ids_ref, uv_ref, R_ref, p_ref, img_ref, nfr = ref
+        self._ref = (t_ref, ids_ref, uv_ref, R_ref, p_ref, img_ref, nfr + 1)
+        uv0 = np.array([uv_ref[pos[int(f.ids[k])]] for k in rows])
+        uv1 = f.uv[rows]
+        tv = two_view_init(
+            uv0, uv1, self._K, self.cfg.min_init_points, self.cfg.init_min_shift_px,
+            self.cfg.min_parallax_deg,
+        )  # fmt: skip
+        if not isinstance(tv, TwoView):
+            self.reason = f"mono init: {tv}"
+            if self.status is not SlamStatus.LOST:
+                self.status = SlamStatus.NOT_INITIALISED
+            return self._result(t_ns, 0, False)
+        # scale: keep the dead-reckoned baseline after a loss, else median depth 1
+        dead = float(np.linalg.norm(self._p_wc - p_ref))
+        if self.status is SlamStatus.LOST and dead > 1e-6:
+            s = dead
+        else:
+            s = 1.0 / float(np.median(tv.p_c0[:, 2]))
+        R_wc1 = R_ref @ tv.R_10.T
+        p_wc1 = p_ref - s * (R_ref @ tv.R_10.T @ tv.t_10)
+        pw = tv.p_c0 * s @ R_ref.T + p_ref
+        sel = np.asarray(rows)[tv.index]
+        self._reset_local_map()
+        for k, p in zip(sel, pw, strict=True):
+            self._map[int(f.ids[k])] = p
+        self._add_keyframe(t_ref, ids_ref, uv_ref, img_ref, R_ref, p_ref)
+        self._R_wc, self._p_wc = R_wc1, p_wc1
+        n_fr = max(nfr + 1, 1)
+        self._vel_R = exp_so3(log_so3(tv.R_10.T) / n_fr)
+        self._vel_p = R_wc1.T @ (p_wc1 - p_ref) / n_fr
+        self._ref = None
+        self.status = SlamStatus.INITIALISING
+        self.reason = (
+            f"mono map with {len(self._map)} points, parallax {tv.median_parallax_deg:.1f} deg"
+        )
+        if self._map_t_ns is None:
+            self._map_t_ns = t_ref
+        self._frames_since_kf = 0
+        self._kf_points = len(self._map)
+        self._triangulate_temporal(f)
+        self._add_keyframe(t_ns, f.ids, f.uv, left)
+        return self._result(t_ns, len(self._map), True)
+
+    def _try_inertial_init(self, t_ns: int) -> None:
+        """Mono-inertial: scale, gravity, velocity and gyro bias from the keyframes so far."""
+        kfs = self._vi_kfs[-40:]
+        pims = []
+        for (t0, _, _), (t1, _, _) in zip(kfs[:-1], kfs[1:], strict=True):
+            w, a, dt = self._samples_between(self._imu_hist, t0, t1)
+            pim = Preintegrated()
+            if dt.size and dt.sum() > 0.9 * (t1 - t0) * 1e-9:
+                pim.integrate(w, a, dt)
+            pims.append(pim)
+        acc = np.array([x[2] for x in self._imu_hist if x[0] >= kfs[0][0]]).reshape(-1, 3)
+        res = align_visual_inertial(
+            [k[0] * 1e-9 for k in kfs], [k[1] for k in kfs], np.array([k[2] for k in kfs]),
+            pims, acc, self.cam.p_bc, self.cfg.inertial_init,
+        )  # fmt: skip
+        if isinstance(res, str):
+            self.reason = f"inertial init not yet possible: {res}"
+            return
+        s = res.scale
+        g_dir = res.g_w / np.linalg.norm(res.g_w)
+        target = np.array([0.0, 0.0, 1.0])  # gravity along +z (map z down)
+        ax = np.cross(g_dir, target)
+        sn, cs = float(np.linalg.norm(ax)), float(np.dot(g_dir, target))
+        R_al = np.eye(3) if sn < 1e-12 else exp_so3(ax / sn * np.arctan2(sn, cs))
+        for k in self._map:
+            self._map[k] = R_al @ (s * self._map[k])
+        for k, (R0, p0, uv0) in list(self._first_obs.items()):
+            self._first_obs[k] = (R_al @ R0, R_al @ (s * p0), uv0)
+        self._R_wc = _orthonormalise(R_al @ self._R_wc)
+        self._p_wc = R_al @ (s * self._p_wc)
+        self._vel_p = s * self._vel_p
+        self._v_m = R_al @ res.v_w[-1]
+        self._bg = res.bg
+        old = list(self.keyframes)
+        self.keyframes.clear()
+        for kf in old:
+            T = kf.T_map_cam.copy()
+            T[:3, :3] = R_al @ T[:3, :3]
+            T[:3, 3] = R_al @ (s * T[:3, 3])
+            self.keyframes.append(Keyframe(kf.t_ns, kf.kf_id, T, kf.point_ids, kf.image))
+        self.inertial_result = res
+        self.scale_known = True
+        self._epoch += 1
+        for kf_obs in self.local_map.kfs.values():
+            kf_obs.R_wc = R_al @ kf_obs.R_wc
+            kf_obs.p_wc = R_al @ (s * kf_obs.p_wc)
+        self._vi_kfs.clear()
+        self._imu_hist.clear()
+        since = 0.0 if self._map_t_ns is None else (t_ns - self._map_t_ns) * 1e-9
+        self.init_note = (
+            f"inertial init {since:.2f} s after the map: scale {s:.4f}, free |g| "
+            f"{res.gravity_free_m_s2:.3f} m/s^2, gyro bias {np.round(res.bg, 5).tolist()} rad/s"
+        )
+        self.reason = self.init_note
 
     # ---- main entry ---------------------------------------------------------------------
     def process(
         self, t_ns: int, left: npt.NDArray[np.uint8], right: npt.NDArray[np.uint8] | None
     ) -> FrameResult:
-        """Track one rectified stereo frame; never raises on bad image content."""
+        """Track one rectified frame (``right`` ignored in the mono modes)."""
         if self._last_t_ns is not None and t_ns <= self._last_t_ns:
             return self._result(t_ns, 0, False)  # out-of-order / duplicated frame: ignored
-        inertial = self.cfg.mode == "stereo_inertial"
+        if self.mono:
+            right = None
+        inertial = self.inertial
+        ba = self.mapper.poll()
+        if ba is not None:
+            self._apply_ba(ba)
         # -- prediction
         dR_c = self._vel_R
         if inertial and self._last_t_ns is not None:
             w, a, dt = self._imu_between(self._last_t_ns, t_ns)
             if dt.size and dt.sum() > 0.5 * (t_ns - self._last_t_ns) * 1e-9:
-                pim = Preintegrated()
+                pim = Preintegrated(bg0=self._bg)
                 pim.integrate(w, a, dt)
                 dR_c = self.cam.R_bc.T @ pim.dR @ self.cam.R_bc
         if self._last_t_ns is None and inertial:
@@ -323,12 +621,11 @@ class StereoOdometry:
         if self._map and self.cfg.seed_klt and inertial and dR_c is not self._vel_R:
             # seed KLT with the gyro-predicted rotation only (translation over one frame is
             # small; a wrong constant-velocity guess would pull tracks onto neighbouring texture)
-            R_pc = R_pred
-            R_cw, t_cw = R_pc.T, -R_pc.T @ self._p_wc
+            R_cw, t_cw = R_pred.T, -R_pred.T @ self._p_wc
             predicted = {}
             for fid, pw in self._map.items():
                 pc = R_cw @ pw + t_cw
-                if pc[2] > 0.05:
+                if pc[2] > 0.05 * (1.0 if self.scale_known else 1e-3):
                     predicted[fid] = (
                         self.cam.fx * pc[0] / pc[2] + self.cam.cx,
                         self.cam.fy * pc[1] / pc[2] + self.cam.cy,
@@ -341,6 +638,8 @@ class StereoOdometry:
         self._last_t_ns = t_ns
         if self.status in (SlamStatus.NOT_INITIALISED, SlamStatus.LOST) or not self._map:
             self._R_wc, self._p_wc = R_pred, p_pred
+            if self.mono:
+                return self._start_map_mono(f, t_ns, left)
             return self._start_map(f, t_ns, left)
         # -- motion-only BA against tracked map points
         has = np.array([int(i) in self._map for i in f.ids], dtype=bool)
@@ -354,13 +653,19 @@ class StereoOdometry:
                 R_pred.T, -R_pred.T @ p_pred, pw, obs, self.cam, self.cfg.pixel_sigma
             )
             res_in = int(inl.sum())
+            if self.cfg.local_mapping.enabled:
+                self.local_map.count_frame(ids, ids[inl])
         if res_in < self.cfg.min_inliers:
             self.status = SlamStatus.LOST
             self.reason = f"{res_in} inliers (< {self.cfg.min_inliers})"
             # dead-reckon this frame, then hold still: a velocity from a failing track is suspect
             self._R_wc, self._p_wc = R_pred, p_pred
-            self._vel_R, self._vel_p = np.eye(3), np.zeros(3)
+            if not self.mono:
+                self._vel_R, self._vel_p = np.eye(3), np.zeros(3)
             self._map.clear()
+            self._first_obs.clear()
+            self._ref = None
+            self._epoch += 1
             self.frontend.reset()
             return self._result(t_ns, res_in, False)
         self._R_wc, self._p_wc = R_cw.T, -R_cw.T @ t_cw
@@ -370,13 +675,15 @@ class StereoOdometry:
         self.frontend.drop(outliers)
         alive = set(int(i) for i in f.ids)
         for i in [k for k in self._map if k not in alive]:
-            del self._map[i]
+            self.local_map.retire(i, self._map.pop(i))
         self._vel_R = _orthonormalise(prev_R.T @ self._R_wc)
         self._vel_p = prev_R.T @ (self._p_wc - prev_p)
         if dt_s > 0:
             self._v_m = (self._p_wc - prev_p) / dt_s
-        self.status = SlamStatus.TRACKING
-        self.reason = ""
+        waiting_imu = self.mono and inertial and not self.scale_known
+        self.status = SlamStatus.INITIALISING if waiting_imu else SlamStatus.TRACKING
+        if not waiting_imu:
+            self.reason = ""
         # -- keyframe decision (section 8.1.4 adapted to KLT tracks)
         self._frames_since_kf += 1
         kf = self._frames_since_kf >= self.cfg.min_frames_between_kf and (
@@ -386,9 +693,14 @@ class StereoOdometry:
         )
         if kf:
             self._triangulate_new(f)
+            self._triangulate_temporal(f)
             self._frames_since_kf = 0
             self._kf_points = len(self._map)
-            self._add_keyframe(t_ns, f, left)
+            self._add_keyframe(t_ns, f.ids, f.uv, left, disparity_px=f.disparity_px)
+            if self.cfg.local_mapping.enabled:
+                self._local_mapping()
+            if waiting_imu:
+                self._try_inertial_init(t_ns)
         return self._result(t_ns, res_in, kf)
 
     # ---- bus messages -------------------------------------------------------------------

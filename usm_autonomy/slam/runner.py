@@ -19,10 +19,12 @@ import numpy.typing as npt
 from usm_autonomy.core.geometry import rot_to_quat
 from usm_autonomy.core.messages import SlamStatus
 from usm_autonomy.slam.frontend import FrontendConfig, StereoRectifier
+from usm_autonomy.slam.local_mapping import LocalMappingConfig
 from usm_autonomy.slam.odometry import OdometryConfig, StereoCamera, StereoOdometry
 from usm_autonomy.slam.trajectory_io import Trajectory, write_tum
 
 __all__ = [
+    "MODES",
     "RunnerError",
     "EurocCamera",
     "RunSummary",
@@ -32,6 +34,9 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: odometry modes (``OdometryConfig.mode``), the default first
+MODES: tuple[str, ...] = ("stereo_inertial", "stereo", "mono_inertial", "mono")
 
 
 class RunnerError(ValueError):
@@ -59,13 +64,15 @@ class RunSummary:
     mean_ms: float
     p99_ms: float
     out: Path
+    note: str = ""
 
     def __str__(self) -> str:
-        return (
+        text = (
             f"frames {self.frames}, tracked {self.tracked}, lost {self.lost}, keyframes "
             f"{self.keyframes}\nper-frame time: mean {self.mean_ms:.1f} ms, p99 "
             f"{self.p99_ms:.1f} ms\ntrajectory: {self.out}"
         )
+        return text + (f"\n{self.note}" if self.note else "")
 
 
 def _list_after(text: str, key: str, path: Path) -> list[float]:
@@ -128,10 +135,23 @@ def _mav(root: Path) -> Path:
 
 
 def run_euroc(
-    root: Path, out: Path, mode: str = "stereo_inertial", max_frames: int = 0, n_features: int = 200
+    root: Path,
+    out: Path,
+    mode: str = "stereo_inertial",
+    max_frames: int = 0,
+    n_features: int = 200,
+    local_ba: bool = True,
+    threaded_ba: bool = True,
 ) -> RunSummary:
-    """Run the odometry over a sequence and write the body trajectory (TUM) to ``out``."""
+    """Run the odometry over a sequence and write the body trajectory (TUM) to ``out``.
+
+    ``mode`` is one of :data:`MODES`; the mono modes use the left camera only.
+    """
     import cv2
+
+    if mode not in MODES:
+        raise RunnerError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
+    mono = mode.startswith("mono")
 
     mav = _mav(root)
     c0 = read_camera_yaml(mav / "cam0" / "sensor.yaml")
@@ -155,9 +175,9 @@ def run_euroc(
     right_by_t = {int(t): r[0] for t, r in zip(t_r, rows_r, strict=True)}
     imu_t = np.zeros(0, dtype=np.int64)
     imu = np.zeros((0, 6))
-    if mode == "stereo_inertial":
+    if mode.endswith("_inertial"):
         if not (mav / "imu0" / "data.csv").is_file():
-            raise RunnerError(f"{mav}: stereo_inertial needs imu0/data.csv")
+            raise RunnerError(f"{mav}: {mode} needs imu0/data.csv")
         imu_t, imu_rows = read_csv_ns(mav / "imu0" / "data.csv", 7)
         imu = np.array([[float(v) for v in r[:6]] for r in imu_rows]).reshape(-1, 6)
     odo = StereoOdometry(
@@ -165,6 +185,7 @@ def run_euroc(
         OdometryConfig(
             mode=mode,  # type: ignore[arg-type]
             frontend=FrontendConfig(n_features=n_features),
+            local_mapping=LocalMappingConfig(enabled=local_ba, threaded=threaded_ba),
         ),
     )
     k_imu = 0
@@ -177,7 +198,7 @@ def run_euroc(
         left = cv2.imread(str(mav / "cam0" / "data" / rows_l[k][0]), cv2.IMREAD_GRAYSCALE)
         if left is None:
             continue
-        rname = right_by_t.get(t_ns)
+        rname = None if mono else right_by_t.get(t_ns)
         right = (
             cv2.imread(str(mav / "cam1" / "data" / rname), cv2.IMREAD_GRAYSCALE) if rname else None
         )
@@ -193,7 +214,9 @@ def run_euroc(
         times.append(1e3 * (time.perf_counter() - t0))
         if res.status is SlamStatus.LOST:
             lost += 1
-        elif res.status in (SlamStatus.TRACKING, SlamStatus.INITIALISING):
+        elif res.status in (SlamStatus.TRACKING, SlamStatus.INITIALISING) and (
+            res.metric or mode == "mono"
+        ):
             poses.append((t_ns * 1e-9, res.p_mb, rot_to_quat(res.R_mb)))
     if not poses:
         raise RunnerError(f"{root}: no frame was tracked")
@@ -203,7 +226,22 @@ def run_euroc(
         np.array([p[2] for p in poses]),
     )
     write_tum(out, traj)
+    odo.mapper.join()
     ta = np.array(times)
+    note = odo.init_note
+    if odo.mapper.seconds:
+        ba = 1e3 * np.array(odo.mapper.seconds)
+        note = (note + "\n" if note else "") + (
+            f"local BA: {ba.size} runs, mean {ba.mean():.1f} ms, max {ba.max():.1f} ms, "
+            f"{odo.mapper.skipped} keyframes while busy"
+        )
     return RunSummary(
-        n, len(poses), lost, odo.n_keyframes, float(ta.mean()), float(np.percentile(ta, 99)), out
+        n,
+        len(poses),
+        lost,
+        odo.n_keyframes,
+        float(ta.mean()),
+        float(np.percentile(ta, 99)),
+        out,
+        note,
     )
