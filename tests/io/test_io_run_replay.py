@@ -2,9 +2,9 @@
 trajectory of the run within 1e-9 m.
 
 The run is the real CLI (``usm-autonomy run --config ... --duration ...``) on the built-in
-simulator (pool scenario, scripted hand-held rig), with the SLAM node group registered through
-``daemon.NODE_FACTORIES`` (``slam_cli.py``: the daemon's built-in factories have no ``slam``
-group) and the recorder enabled. The recording is then replayed twice (``usm-autonomy replay
+simulator (pool scenario, scripted hand-held rig) with SLAM localisation (the daemon's built-in
+``slam`` group) and the recorder enabled; ``slam_cli.py`` runs the CLI with OpenCV
+single-threaded. The recording is then replayed twice (``usm-autonomy replay
 --nodes slam``), each command in its own process like the run; each replay's
 ``slam/odometry`` must equal the run's within 1e-9 m, message by message (the replay may add
 the poses of the last frame or two, whose processing the run's stop cut off).
@@ -75,7 +75,7 @@ def odometry(path: Path) -> list[tuple[int, np.ndarray]]:
 
 
 def _cli(*args: str) -> None:
-    """``usm-autonomy ARGS`` with the slam group registered, in a fresh process."""
+    """``usm-autonomy ARGS`` (OpenCV single-threaded), in a fresh process."""
     proc = subprocess.run(
         [sys.executable, str(HERE / "slam_cli.py"), *args],
         capture_output=True,
@@ -122,11 +122,6 @@ def test_replays_of_a_run_are_deterministic(run_and_replays: tuple[Poses, list[P
     assert [t for t, _ in replays[0][: len(original)]] == [t for t, _ in original]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 7 done-when not met reliably: in some runs the live SlamNode's poses leave "
-    "the replays' (bit-identical) ones by ~0.1-0.4 mm from some frame on; cause not found",
-)
 def test_replay_reproduces_the_run_slam_trajectory(
     run_and_replays: tuple[Poses, list[Poses]],
 ) -> None:

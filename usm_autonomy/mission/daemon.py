@@ -51,6 +51,7 @@ BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("sim", "usm_autonomy.sim.node:sim_nodes", ("sim",)),
     ("mission", "usm_autonomy.mission.pipe_inspection:mission_nodes", ("sim",)),
     ("exploration", "usm_autonomy.mission.exploration_mission:exploration_nodes", ("sim",)),
+    ("slam", "usm_autonomy.slam.node:slam_nodes", ("sim", "hardware", "replay")),
     ("planning", "usm_autonomy.planning.node:planning_nodes", ("sim", "hardware", "replay")),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
 )

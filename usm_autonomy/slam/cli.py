@@ -28,9 +28,13 @@ _GT_SUFFIXES = (".txt", ".tum", ".csv")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``slam eval``, ``slam run`` and ``slam table``."""
+    """Add ``slam eval``, ``slam run`` and ``slam table``, and loop closing's ``slam vocab``,
+    ``slam loop`` (``usm_autonomy.slam.loop.cli``)."""
+    from usm_autonomy.slam.loop.cli import register_slam
+
     slam = subparsers.add_parser("slam", help="visual-inertial odometry tools")
     sub = slam.add_subparsers(dest="slam_command", required=True)
+    register_slam(sub)
 
     ev = sub.add_parser("eval", help="ATE/RPE/drift/end-pose score of trajectories")
     ev.add_argument("est", help="estimated trajectory (TUM) or directory of estimates")

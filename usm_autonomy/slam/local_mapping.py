@@ -61,6 +61,11 @@ class LocalMappingConfig:
     pixel_sigma: float = 1.0
     huber_px: float = 2.0
     threaded: bool = True
+    # a windowed adjustment started at frame k is adopted at frame k + apply_after_frames,
+    # waiting for it if it is still running: the result never depends on thread timing, so a
+    # replay reproduces the run (must be <= the odometry's min_frames_between_kf, so no
+    # keyframe finds the mapper busy)
+    apply_after_frames: int = 2
 
 
 @dataclass

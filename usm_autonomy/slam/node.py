@@ -5,15 +5,21 @@ buffered on the event loop and handed to the core just before each frame, the fr
 tracked in a worker thread (the Numba kernels release the GIL), and the node publishes
 ``slam/odometry`` for every tracked frame and ``slam/state`` on every status change. Nothing
 raises out of the node: a failing frame is reported as degraded health and a ``lost`` state.
+
+With a :class:`~usm_autonomy.slam.loop.closer.LoopCloser` every keyframe also goes to loop
+closing (its own thread); the published pose is then the odometry pose in the loop-corrected
+map frame, and the closer's loops, relocalisations, new maps and merges become ``slam`` events.
 """
 
 from __future__ import annotations
 
 import asyncio
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from usm_autonomy.core.messages import (
+    Event,
     HealthLevel,
     ImuSample,
     SlamState,
@@ -21,11 +27,14 @@ from usm_autonomy.core.messages import (
     StereoFrame,
 )
 from usm_autonomy.core.node import Node, NodeContext
-from usm_autonomy.core.topics import IMU, ODOMETRY, SLAM_STATE, STEREO
+from usm_autonomy.core.topics import EVENTS, IMU, ODOMETRY, SLAM_STATE, STEREO
 from usm_autonomy.slam.frontend import StereoRectifier
 from usm_autonomy.slam.odometry import FrameResult, OdometryConfig, StereoCamera, StereoOdometry
 
-__all__ = ["SlamNode"]
+if TYPE_CHECKING:
+    from usm_autonomy.slam.loop.closer import LoopCloser
+
+__all__ = ["SlamNode", "slam_nodes"]
 
 
 class SlamNode(Node):
@@ -41,9 +50,12 @@ class SlamNode(Node):
         cfg: OdometryConfig | None = None,
         rectifier: StereoRectifier | None = None,
         frame_id: str = "map",
+        loop: LoopCloser | None = None,
     ) -> None:
         super().__init__(ctx)
         self.odo = StereoOdometry(cam, cfg, frame_id)
+        self.loop = loop
+        self._loop_events_seen = 0
         self.rectifier = rectifier
         self._frames = ctx.bus.subscribe(STEREO)
         self._imu_sub = ctx.bus.subscribe(IMU)
@@ -77,7 +89,44 @@ class SlamNode(Node):
             right = right.mean(axis=2).astype(np.uint8)
         if self.rectifier is not None and right is not None:
             left, right = self.rectifier.rectify(left, right)
-        return self.odo.process(frame.t_ns, left, right)
+        res = self.odo.process(frame.t_ns, left, right)
+        if self.loop is not None and res.is_keyframe and self.odo.keyframes:
+            from usm_autonomy.slam.loop.closer import KeyframeInput
+
+            kf = self.odo.keyframes[-1]
+            self.loop.add_keyframe(KeyframeInput(
+                kf.kf_id, frame.t_ns, kf.T_map_cam.copy(), left, right, kf.point_ids.copy(),
+                new_segment=res.status is SlamStatus.INITIALISING,
+            ))
+        return res
+
+    def _publish_loop_events(self) -> None:
+        loop = self.loop
+        if loop is None:
+            return
+        for ev in loop.events[self._loop_events_seen:]:
+            reason = (f"keyframe {ev.kf_id} ~ {ev.match_id}, {ev.n_inliers} inliers, "
+                      f"correction {ev.correction_m:.3f} m in {ev.duration_s:.2f} s, "
+                      f"map {ev.map_id}")
+            self.log.info("loop closer: %s (%s)", ev.kind, reason)
+            self.ctx.bus.publish(EVENTS, Event(ev.t_ns, "slam", ev.kind, reason))
+        self._loop_events_seen = len(loop.events)
+        if loop.error is not None:
+            self.report(HealthLevel.DEGRADED, f"loop closing failed: {loop.error}")
+
+    def _corrected(self, odom: Any) -> Any:
+        """The odometry message moved into the loop-corrected map frame (unchanged until a loop
+        or merge has corrected the map: bit-identical to the odometry, hence replayable)."""
+        if self.loop is None or not any(e.kind in ("loop", "merge") for e in self.loop.events):
+            return odom
+        from dataclasses import replace
+
+        from usm_autonomy.core.geometry import quat_to_rot, rot_to_quat
+
+        M = self.loop.map_from_odom()[0]
+        R = M[:3, :3] @ quat_to_rot(np.asarray(odom.q_wb))
+        return replace(odom, p_m=M[:3, :3] @ odom.p_m + M[:3, 3], q_wb=rot_to_quat(R),
+                       v_m_s=M[:3, :3] @ odom.v_m_s)
 
     async def handle(self, frame: StereoFrame) -> FrameResult | None:
         """Track one frame and publish; returns the core's result (None on an internal error)."""
@@ -102,5 +151,24 @@ class SlamNode(Node):
         if res.status is SlamStatus.TRACKING:
             self._tracking.set()
         if res.status in (SlamStatus.TRACKING, SlamStatus.INITIALISING):
-            self.ctx.bus.publish(ODOMETRY, self.odo.odometry(frame.t_ns))
+            self.ctx.bus.publish(ODOMETRY, self._corrected(self.odo.odometry(frame.t_ns)))
+        self._publish_loop_events()
         return res
+
+    async def stop(self) -> None:
+        if self.loop is not None:
+            await asyncio.to_thread(self.loop.close)
+        await super().stop()
+
+
+def slam_nodes(cfg: Any, ctx: NodeContext) -> list[Node]:
+    """Daemon factory: the SLAM node (with loop closing) whenever it is the pose source
+    (``mission.localisation = "slam"``, hardware, or a replay that re-runs it)."""
+    if cfg.mission.localisation != "slam" and cfg.daemon.daemon.source == "sim":
+        return []
+    from usm_autonomy.slam.loop.closer import LoopCloser
+    from usm_autonomy.slam.loop.vocabulary import load_default_vocabulary
+
+    c = cfg.sensors.camera
+    cam = StereoCamera(c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.baseline_m, c.width_px, c.height_px)
+    return [SlamNode(ctx, cam, loop=LoopCloser(cam, load_default_vocabulary()))]

@@ -269,6 +269,8 @@ class StereoOdometry:
         )
         self._epoch = 0  # bumped when the map is restarted or rescaled: stale BA results dropped
         self._job_epoch = -1
+        self._n_frames = 0
+        self._ba_due: int | None = None
         #: recent keyframes (pose, map-point ids) and their ORB descriptors (for loop closure)
         self.keyframes: deque[Keyframe] = deque(maxlen=self.cfg.keyframes_kept)
         self.keyframe_orb: deque[tuple[int, npt.NDArray[np.int64], npt.NDArray[np.uint8]]] = deque(
@@ -405,6 +407,7 @@ class StereoOdometry:
         job = lm.job(self._map, n_fixed)
         if job is not None and self.mapper.submit(job):
             self._job_epoch = self._epoch
+            self._ba_due = self._n_frames + self.cfg.local_mapping.apply_after_frames
 
     def _apply_ba(self, res: BaResult) -> None:
         """Adopt adjusted points and poses; the current pose follows the newest keyframe."""
@@ -441,6 +444,7 @@ class StereoOdometry:
     def _reset_local_map(self) -> None:
         self.mapper.join()
         self.mapper.poll()
+        self._ba_due = None
         self.local_map = LocalMap(self.cfg.local_mapping)
         self._epoch += 1
 
@@ -598,9 +602,13 @@ class StereoOdometry:
         if self.mono:
             right = None
         inertial = self.inertial
-        ba = self.mapper.poll()
-        if ba is not None:
-            self._apply_ba(ba)
+        self._n_frames += 1
+        if self._ba_due is not None and self._n_frames >= self._ba_due:
+            self._ba_due = None
+            self.mapper.join()  # deterministic: adopted at a fixed frame, whatever the timing
+            ba = self.mapper.poll()
+            if ba is not None:
+                self._apply_ba(ba)
         # -- prediction
         dR_c = self._vel_R
         if inertial and self._last_t_ns is not None:
