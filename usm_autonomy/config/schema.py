@@ -347,6 +347,56 @@ class MissionFile(Section):
     transit_altitude_m: float = param(
         4.0, unit="m", description="Altitude above the seabed between objects.", gt=0.5, le=50.0
     )
+    pipe_mode: Literal["prior_map", "follow"] = param(
+        "prior_map",
+        unit="enum",
+        description="Pipe inspection: route from the prior map, or follow the pipe from "
+        "perception (section 16.1.1 without prior pipe knowledge).",
+    )
+    pipe_observer: Literal["truth_cloud", "truth_frame", "detector"] = param(
+        "truth_cloud",
+        unit="enum",
+        description="Source of pipe observations in follow mode (the truth ones are named "
+        "perfect-perception modes; 'detector' uses perception/detections).",
+    )
+    follow_step_m: float = param(
+        4.0, unit="m", description="Goal distance ahead along the fitted pipe axis.",
+        gt=0.0, le=20.0,
+    )
+    follow_standoff_m: float = param(
+        2.5, unit="m", description="Goal height above the pipe axis.", gt=0.5, le=20.0
+    )
+    follow_fit_window_m: float = param(
+        8.0, unit="m", description="Length of the axis-fit window at the head of the pipe seen.",
+        gt=1.0, le=50.0,
+    )
+    follow_max_turn_deg: float = param(
+        25.0, unit="deg", description="Largest direction change between two follow goals.",
+        gt=0.0, le=180.0,
+    )
+    follow_bridge_m: float = param(
+        5.0, unit="m", description="Distance searched ahead along the axis past the last pipe "
+        "seen (covered sections).", gt=0.0, le=50.0,
+    )
+    search_length_m: float = param(
+        8.0, unit="m", description="First lost-pipe search geofence: length along the "
+        "expected direction (figure 16.2).", gt=0.0, le=200.0,
+    )
+    search_width_m: float = param(
+        4.0, unit="m", description="First lost-pipe search geofence: width across it.",
+        gt=0.0, le=200.0,
+    )
+    search_expansions: int = param(
+        3, unit="-", description="Geofence expansions before returning to the dock with an "
+        "alert (figure 16.3).", ge=0, le=10,
+    )
+    search_expansion_factor: float = param(
+        1.6, unit="-", description="Growth of the search geofence per expansion.", ge=1.0, le=4.0
+    )
+    search_lane_spacing_m: float = param(
+        3.0, unit="m", description="Lawnmower lane spacing inside a search geofence.",
+        gt=0.0, le=50.0,
+    )
     exploration_time_limit_s: float = param(
         900.0,
         unit="s",

@@ -30,7 +30,8 @@ from usm_autonomy.core.messages import Event, Goal, MissionState
 from usm_autonomy.core.node import Node, NodeContext
 from usm_autonomy.core.topics import EVENTS, GOAL, MISSION_STATE, ODOMETRY
 
-__all__ = ["PriorMap", "Leg", "inspection_legs", "MissionRunner", "LegResult"]
+__all__ = ["PriorMap", "Leg", "inspection_legs", "MissionRunner", "LegResult", "mission_nodes",
+           "follow_mission_nodes", "prior_from_scenario"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -49,6 +50,7 @@ class PriorMap:
 class Leg:
     name: str
     goal_ned: FloatArray  # (3,)
+    yaw_rad: float = math.nan  # heading wanted at the goal; nan = free (the planner's choice)
 
 
 def inspection_legs(
@@ -144,7 +146,7 @@ class MissionRunner(Node):
         timeout_s = 60.0 + 4.0 * dist / self.speed_m_s
         attempts = 0
         self._events.drain()
-        self.ctx.bus.publish(GOAL, Goal(t0, leg.goal_ned, kind="inspect"))
+        self.ctx.bus.publish(GOAL, Goal(t0, leg.goal_ned, leg.yaw_rad, kind="inspect"))
         while True:
             waited = (clock.now_ns() - t0) / NS_PER_S
             if waited > timeout_s:
@@ -163,7 +165,8 @@ class MissionRunner(Node):
                     self.log.warning("leg %s: plan failed (%s); retry %d/%d", leg.name,
                                      ev.reason, attempts, self.plan_retries)
                     await clock.sleep(NS_PER_S)
-                    self.ctx.bus.publish(GOAL, Goal(clock.now_ns(), leg.goal_ned, kind="inspect"))
+                    self.ctx.bus.publish(GOAL, Goal(clock.now_ns(), leg.goal_ned, leg.yaw_rad,
+                                                     kind="inspect"))
             if st is None:
                 continue
             if st.state == "DP" and st.trigger == "goal_reached":
@@ -173,7 +176,8 @@ class MissionRunner(Node):
                 if attempts > self.plan_retries:
                     return LegResult(leg, False, "objective unattainable",
                                      (clock.now_ns() - t0) / NS_PER_S)
-                self.ctx.bus.publish(GOAL, Goal(clock.now_ns(), leg.goal_ned, kind="inspect"))
+                self.ctx.bus.publish(GOAL, Goal(clock.now_ns(), leg.goal_ned, leg.yaw_rad,
+                                                     kind="inspect"))
             if st.state in ("ABORT", "IDLE"):
                 return LegResult(leg, False, f"mission left DP/MOVE ({st.state})",
                                  (clock.now_ns() - t0) / NS_PER_S)
@@ -222,17 +226,53 @@ def prior_from_scenario(scn: object) -> PriorMap:
 
 def mission_nodes(cfg: Config, ctx: NodeContext) -> list[Node]:
     """Daemon factory: the pipe-inspection runner (simulated prior map) and, in the named
-    perfect-perception mode, the ground-truth map input."""
+    perfect-perception mode, the ground-truth map input. With the mission key ``pipe_mode =
+    "follow"`` (read with its default ``"prior_map"`` until the schema has it) the pipe is
+    followed from perception instead (:func:`follow_mission_nodes`)."""
     m = cfg.mission
     if m.kind != "pipe_inspection" or cfg.daemon.daemon.source != "sim":
         return []
+    from usm_autonomy.inspection.config import follow_params_from_mission
     from usm_autonomy.mapping.perfect_perception import PerfectPerceptionNode
     from usm_autonomy.sim.scenarios import load_scenario
 
     scn, _ = load_scenario(m.scenario)
+    params = follow_params_from_mission(m)
+    if params.pipe_mode == "follow":
+        return follow_mission_nodes(cfg, ctx, params, prior_from_scenario(scn))
     legs = inspection_legs(prior_from_scenario(scn), m.transit_altitude_m, m.pipe_altitude_m)
     nodes: list[Node] = [MissionRunner(ctx, legs, m.speed_m_s, m.autostart,
                                        localisation=m.localisation)]
+    if m.perception == "perfect":
+        nodes.append(PerfectPerceptionNode(ctx))
+    return nodes
+
+
+def follow_mission_nodes(cfg: Config, ctx: NodeContext, params: object,
+                         prior: PriorMap) -> list[Node]:
+    """The mission without prior pipe knowledge: the pipe-following runner (it uses only the
+    dock, structures and seabed depth of ``prior``), the pipe observer (source
+    ``params.observer_source``; with ``"detector"`` also an HSV perception node) and, with
+    ``mission.perception = "perfect"``, the ground-truth map input of the planner."""
+    from usm_autonomy.inspection.config import PipeFollowParams
+    from usm_autonomy.inspection.mission import PipeFollowMission
+    from usm_autonomy.inspection.pipe_observer import PipeObserverNode
+    from usm_autonomy.mapping.perfect_perception import PerfectPerceptionNode
+
+    if not isinstance(params, PipeFollowParams):
+        raise TypeError("params must be a PipeFollowParams")
+    m = cfg.mission
+    nodes: list[Node] = [
+        PipeFollowMission(ctx, prior, params, m.speed_m_s, m.autostart, m.transit_altitude_m,
+                          localisation=m.localisation),
+        PipeObserverNode(ctx, params.observer_source, cfg.sensors.camera,
+                         range_m=params.observer_range_m),
+    ]
+    if params.observer_source == "detector":  # the HSV baseline until a factory provides one
+        from usm_autonomy.perception.hsv import HsvDetector
+        from usm_autonomy.perception.node import PerceptionNode
+
+        nodes.append(PerceptionNode(ctx, HsvDetector(), every_n=3, rgb_input=True))
     if m.perception == "perfect":
         nodes.append(PerfectPerceptionNode(ctx))
     return nodes
