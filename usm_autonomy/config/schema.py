@@ -397,6 +397,12 @@ class MissionFile(Section):
         3.0, unit="m", description="Lawnmower lane spacing inside a search geofence.",
         gt=0.0, le=50.0,
     )
+    report_dir: str = param(
+        "reports",
+        unit="path",
+        description="Where a mission run writes its PNG/HTML report when recording is off "
+        "(with recording on: next to the recording); empty = no report.",
+    )
     exploration_time_limit_s: float = param(
         900.0,
         unit="s",

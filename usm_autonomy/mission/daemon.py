@@ -54,6 +54,7 @@ BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("slam", "usm_autonomy.slam.node:slam_nodes", ("sim", "hardware", "replay")),
     ("planning", "usm_autonomy.planning.node:planning_nodes", ("sim", "hardware", "replay")),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
+    ("report", "usm_autonomy.mission.report:report_nodes", ("sim", "hardware")),
 )
 
 
