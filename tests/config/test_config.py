@@ -105,6 +105,9 @@ def test_valid_files_pass_the_cli(repo: Path, capsys: pytest.CaptureFixture[str]
         "vehicle/usm_10link.toml",
         "sensors/stereo_rig.toml",
         "missions/pipe_inspection.toml",
+        "missions/pipe_following.toml",
+        "missions/exploration.toml",
+        "daemon_exploration.toml",
     ):
         assert main(["config", "check", str(repo / "configs" / rel)]) == 0
     assert "valid" in capsys.readouterr().out

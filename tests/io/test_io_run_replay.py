@@ -50,7 +50,7 @@ def write_config(d: Path, rec_dir: Path, scenario: str, sim_rate: float) -> Path
     text = text.replace(
         'sensors = "sensors/stereo_rig.toml"', f'sensors = "{CONFIGS / "sensors/stereo_rig.toml"}"'
     )
-    text = text.replace('mission = "missions/pipe_inspection.toml"',
+    text = text.replace('mission = "missions/pipe_following.toml"',
                         'mission = "missions/idle_slam.toml"')
     assert "idle_slam" in text and "sim_rate = " + str(sim_rate) in text
     assert "workers = 1" in text

@@ -182,7 +182,7 @@ async def test_daemon_runs_the_simulator_as_the_vehicle(
     for sub in ("vehicle", "sensors", "missions"):
         shutil.copytree(repo / "configs" / sub, tmp_path / sub)
     shutil.copy(repo / "configs" / "daemon.toml", tmp_path / "daemon.toml")
-    mission = tmp_path / "missions" / "pipe_inspection.toml"
+    mission = tmp_path / "missions" / "pipe_following.toml"
     text = mission.read_text().replace('scenario = "pipe_field"', 'scenario = "tiny"')
     mission.write_text(text.replace('kind = "pipe_inspection"', 'kind = "idle"'))
     (tmp_path / "scenarios").mkdir()
