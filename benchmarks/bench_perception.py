@@ -1,7 +1,11 @@
 """Perception latency per 644 x 482 frame on one core: HSV, edges, ONNX model + pre/post.
 
 Run: .venv/bin/python benchmarks/bench_perception.py [--model PATH] [--frames N]
-Target: the model path (letterbox, onnxruntime with one intra-op thread, decode, NMS) <= 10 ms.
+     [--heldout SIMGEN_DIR ...] [--survey SIMGEN_SURVEY_DIR]
+Targets: the model path (letterbox, onnxruntime with one intra-op thread, decode, NMS) <= 10 ms;
+with ``--heldout`` (folders of ``python -m usm_autonomy.perception.training.simgen``, scenes and
+seeds not used in training) mAP@0.5 >= 0.90 over all frames, with the hard subsets and the HSV
+and edge baselines on the same table; with ``--survey`` the temporal filter on a sequence.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ def main() -> int:
     ap.add_argument("--model", default=str(default_model_path()))
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--heldout", nargs="*", default=[], help="simgen held-out folders")
+    ap.add_argument("--survey", default=None, help="simgen survey folder (temporal check)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     rng = np.random.default_rng(0)
@@ -61,7 +67,33 @@ def main() -> int:
         verdict = "" if target is None else (
             f"  target <= {target:.0f} ms: {'PASS' if med <= target else 'FAIL'} (median)")
         print(f"{name:<44} {mn:7.2f} / {med:7.2f} ms{verdict}")
+    if args.heldout:
+        _heldout(args.heldout, args.model)
+    if args.survey:
+        from usm_autonomy.perception.training.heldout import load_frames, temporal_check
+
+        st = temporal_check(load_frames(args.survey), OnnxDetector(args.model).detect)
+        print("temporal filter on the survey sequence: " + ", ".join(
+            f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in st.items()))
     return 0
+
+
+def _heldout(roots: list[str], model: str) -> None:
+    from usm_autonomy.perception.training.heldout import evaluate, load_frames
+
+    frames = [f for r in roots for f in load_frames(r)]
+    dets = {"onnx": OnnxDetector(model).detect, "hsv": HsvDetector().detect,
+            "edges": EdgeDetector().detect}
+    rows = evaluate(frames, dets)
+    print(f"held-out simulator set: {len(frames)} frames ({', '.join(roots)})")
+    print(f"{'detector':<8} {'subset':<10} {'imgs':>5} {'n_gt':>5} {'class':<9} "
+          f"{'mAP@.5':>7} {'mAP@.5:.95':>10}")
+    for name, sub, n_img, n_gt, cls, m50, m5095 in rows:
+        verdict = ""
+        if name == "onnx" and sub == "all" and cls == "all":
+            verdict = f"  target >= 0.90: {'PASS' if m50 >= 0.90 else 'FAIL'}"
+        print(f"{name:<8} {sub:<10} {n_img:>5} {n_gt:>5} {cls:<9} {m50:>7.3f} "
+              f"{m5095:>10.3f}{verdict}")
 
 
 if __name__ == "__main__":

@@ -52,3 +52,16 @@ def test_loss_backprops_and_export_follows_the_contract(tmp_path: Path) -> None:
     det = OnnxDetector(path)
     assert det.input_hw == INPUT_HW and det.strides == STRIDES
     assert len(det.detect(np.zeros((482, 644, 3), np.uint8))) == 0  # prior objectness 0.01
+
+
+def test_random_crop_clips_and_drops_boxes() -> None:
+    from usm_autonomy.perception.training.train import CROP_HW, random_crop
+
+    rng = np.random.default_rng(0)
+    img = np.zeros((*INPUT_HW, 3), np.uint8)
+    boxes = np.array([[0.0, 0, 320, 256], [5, 5, 9, 9]])
+    for _ in range(20):
+        crop, b, c = random_crop(img, boxes, np.array([0, 1]), CROP_HW, rng)
+        assert crop.shape[:2] == CROP_HW
+        assert np.all(b[:, [0, 2]] <= CROP_HW[1]) and np.all(b >= 0)
+        assert 0 not in c  # the whole-frame box keeps < 40 % of its area

@@ -58,19 +58,26 @@ def load_yolo_export(root: str | Path, rgb_images: bool = False) -> list[Sample]
     return samples
 
 
-def degrade(image_bgr: npt.NDArray[np.uint8], rng: np.random.Generator) -> npt.NDArray[np.uint8]:
-    """Random underwater degradations (turbidity, green shift, blur, snow, noise)."""
+def degrade(image_bgr: npt.NDArray[np.uint8], rng: np.random.Generator,
+            mild: bool = False) -> npt.NDArray[np.uint8]:
+    """Random underwater degradations (turbidity, green shift, blur, snow, noise).
+
+    ``mild`` (simulator frames, which already carry their water's attenuation and veiling
+    light, and whose labels follow the visibility rule) uses weaker colour and turbidity
+    changes so that a labelled object does not vanish.
+    """
     img = image_bgr.astype(np.float32)
+    k = 0.4 if mild else 1.0
     if rng.random() < 0.5:
-        g = rng.uniform(0.0, 0.9)
+        g = rng.uniform(0.0, 0.9 * k)
         img *= np.array([1.0 - 0.3 * g, 1.0 + 0.25 * g, 1.0 - 0.6 * g], np.float32)
     if rng.random() < 0.5:
-        t = rng.uniform(0.0, 0.6)
+        t = rng.uniform(0.0, 0.6 * k)
         water = np.array([rng.uniform(80, 160), rng.uniform(100, 170), rng.uniform(30, 90)],
                          np.float32)
         img = img * (1.0 - t) + water * t
     if rng.random() < 0.3:
-        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 2.0))
+        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 2.0 * k))
     if rng.random() < 0.3:
         h, w = img.shape[:2]
         for _ in range(int(rng.integers(10, 200))):

@@ -27,9 +27,11 @@ from usm_autonomy.perception.onnx_detector import LAYOUT, make_grid
 from usm_autonomy.perception.training.data import Sample, degrade, drawn_sample, load_yolo_export
 from usm_autonomy.perception.training.model import STRIDES, PipeNet
 
-__all__ = ["assign_targets", "detection_loss", "to_batch", "train", "export_onnx", "main"]
+__all__ = ["assign_targets", "detection_loss", "prepare", "random_crop", "to_batch", "train",
+           "export_onnx", "main"]
 
 INPUT_HW = (256, 320)
+CROP_HW = (128, 160)
 LEVEL_MAX_PX = (64.0, 160.0, math.inf)
 
 
@@ -110,44 +112,127 @@ def detection_loss(pred: torch.Tensor, obj: torch.Tensor, cls: torch.Tensor, tbo
     return (l_obj + l_cls + 0.5 * l_l1 + 2.0 * l_giou) / n_pos
 
 
+def prepare(samples: list[Sample]) -> list[Sample]:
+    """Letterbox every sample once to the network input (boxes in network pixels)."""
+    out = []
+    for smp in samples:
+        boxed, lb = letterbox(np.ascontiguousarray(smp.image_bgr), INPUT_HW)
+        out.append(Sample(boxed, lb.to_network(smp.boxes_px), smp.class_ids, smp.tag))
+    return out
+
+
+def random_crop(img: np.ndarray, boxes: np.ndarray, class_ids: np.ndarray, hw: tuple[int, int],
+                rng: np.random.Generator, min_keep: float = 0.4
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A random ``hw`` window; boxes are clipped and kept with >= ``min_keep`` of their area."""
+    h, w = img.shape[:2]
+    y0, x0 = int(rng.integers(0, h - hw[0] + 1)), int(rng.integers(0, w - hw[1] + 1))
+    b = boxes - np.array([x0, y0, x0, y0], float)
+    c = np.clip(b, 0.0, np.array([hw[1], hw[0], hw[1], hw[0]], float))
+    area = np.maximum((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]), 1e-9)
+    area_c = np.clip(c[:, 2] - c[:, 0], 0, None) * np.clip(c[:, 3] - c[:, 1], 0, None)
+    keep = (area_c / area >= min_keep) & (c[:, 2] - c[:, 0] >= 3) & (c[:, 3] - c[:, 1] >= 3)
+    return img[y0:y0 + hw[0], x0:x0 + hw[1]], c[keep], class_ids[keep]
+
+
 def to_batch(samples: list[Sample], rng: np.random.Generator, cells: np.ndarray,
-             strides: np.ndarray, augment: bool = True) -> tuple[torch.Tensor, ...]:
-    """Letterboxed image tensor and per-cell targets for a list of samples."""
+             strides: np.ndarray, augment: bool = True, prepared: bool = False,
+             crop_hw: tuple[int, int] | None = None) -> tuple[torch.Tensor, ...]:
+    """Letterboxed image tensor and per-cell targets for a list of samples.
+
+    ``prepared`` samples are already letterboxed (:func:`prepare`); augmentation (the
+    degradations of :func:`..data.degrade`, milder for simulator frames, which carry their
+    own water, and a horizontal flip) runs at network resolution. ``crop_hw`` trains on
+    random windows (``cells``/``strides`` must be the grid of that size): 4x cheaper steps
+    at 128 x 160, the fully convolutional network is exported at the full input size.
+    """
     xs, targets = [], []
     for smp in samples:
-        img, boxes = smp.image_bgr, smp.boxes_px.copy()
+        if prepared:
+            img, boxes = smp.image_bgr, smp.boxes_px.copy()
+        else:
+            img, lb = letterbox(np.ascontiguousarray(smp.image_bgr), INPUT_HW)
+            boxes = lb.to_network(smp.boxes_px)
+        class_ids = smp.class_ids
+        if crop_hw is not None:
+            img, boxes, class_ids = random_crop(img, boxes, class_ids, crop_hw, rng)
         if augment:
-            img = degrade(img, rng)
+            img = degrade(img, rng, mild=smp.tag.startswith("sim"))
             if rng.random() < 0.5:
                 img = img[:, ::-1]
                 boxes[:, [0, 2]] = img.shape[1] - boxes[:, [2, 0]]
-        boxed, lb = letterbox(np.ascontiguousarray(img), INPUT_HW)
-        xs.append(boxed[:, :, ::-1].transpose(2, 0, 1).astype(np.float32) / 255.0)
-        targets.append(assign_targets(lb.to_network(boxes), smp.class_ids, cells, strides))
+        xs.append(np.ascontiguousarray(img[:, :, ::-1].transpose(2, 0, 1)).astype(np.float32)
+                  / 255.0)
+        targets.append(assign_targets(boxes, class_ids, cells, strides))
     x = torch.from_numpy(np.stack(xs))
     return (x,) + tuple(torch.from_numpy(np.stack(t)) for t in zip(*targets, strict=True))
 
 
+def _scan(roots: list[str], seen: set[Path]) -> list[Sample]:
+    """Complete scene folders (``scene.json`` written last) under ``roots`` not yet loaded."""
+    new: list[Sample] = []
+    for root in roots:
+        for mav in sorted(Path(root).rglob("mav0")):
+            scene = mav.parent
+            if scene in seen or not ((scene / "scene.json").is_file()
+                                     or (mav / "truth" / "instances.csv").is_file()):
+                continue
+            seen.add(scene)
+            new += prepare(load_yolo_export(scene))
+    return new
+
+
 def train(samples: list[Sample], minutes: float, seed: int = 0, batch: int = 16,
-          lr: float = 2e-3, drawn_fraction: float = 0.3, log: bool = True) -> PipeNet:
-    """Train PipeNet for a wall-clock budget (AdamW, cosine learning rate)."""
+          lr: float = 3e-3, drawn_fraction: float = 0.05, log: bool = True,
+          sim_roots: list[str] | None = None, checkpoint: str | Path | None = None,
+          checkpoint_every_s: float = 300.0, full_every: int = 4) -> PipeNet:
+    """Train PipeNet for a wall-clock budget (AdamW, linear warm-up, cosine learning rate).
+
+    ``sim_roots`` are rescanned every 50 steps for newly completed scene folders (so that
+    training can start while the generator is still rendering); one step in ``full_every``
+    uses whole frames, the others random ``CROP_HW`` windows; ``checkpoint`` is written
+    every ``checkpoint_every_s`` seconds and resumed from when it exists.
+    """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    cells_np, strides_np = make_grid(INPUT_HW, STRIDES)
-    cells = torch.from_numpy(cells_np).float()[None]
-    strides = torch.from_numpy(strides_np).float()[None]
+    grids = {}
+    for hw in (INPUT_HW, CROP_HW):
+        c_np, s_np = make_grid(hw, STRIDES)
+        grids[hw] = (c_np, s_np, torch.from_numpy(c_np).float()[None],
+                     torch.from_numpy(s_np).float()[None])
     model = PipeNet(len(CLASS_NAMES))
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    t0 = time.monotonic()
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=5e-4)
+    pool = prepare(samples)
+    seen: set[Path] = set()
+    step, spent = 0, 0.0
+    ck = Path(checkpoint) if checkpoint is not None else None
+    if ck is not None and ck.is_file():
+        state = torch.load(ck, weights_only=False)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        step, spent = int(state["step"]), float(state["spent_s"])
+        if log:
+            print(f"resumed {ck} at step {step}, {spent:.0f} s", flush=True)
+    t0 = time.monotonic() - spent
+    t_ck = time.monotonic()
     budget = minutes * 60.0
-    step = 0
     model.train()
     while (elapsed := time.monotonic() - t0) < budget:
+        if sim_roots and step % 50 == 0:
+            added = _scan(sim_roots, seen)
+            pool += added
+            if log and added:
+                print(f"step {step}: +{len(added)} frames, {len(pool)} in the pool", flush=True)
+        warm = min(1.0, (step + 1) / 100.0)
         for g in opt.param_groups:
-            g["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * elapsed / budget))
-        picks = [drawn_sample(rng) if (not samples or rng.random() < drawn_fraction)
-                 else samples[int(rng.integers(len(samples)))] for _ in range(batch)]
-        x, obj, cls, tbox, gt = to_batch(picks, rng, cells_np, strides_np)
+            g["lr"] = lr * warm * 0.5 * (1.0 + math.cos(math.pi * elapsed / budget))
+        picks = [drawn_sample(rng) if (not pool or rng.random() < drawn_fraction)
+                 else pool[int(rng.integers(len(pool)))] for _ in range(batch)]
+        picks = [prepare([p])[0] if p.tag == "drawn" else p for p in picks]
+        hw = INPUT_HW if step % full_every == 0 else CROP_HW
+        cells_np, strides_np, cells, strides = grids[hw]
+        x, obj, cls, tbox, gt = to_batch(picks, rng, cells_np, strides_np, prepared=True,
+                                         crop_hw=None if hw == INPUT_HW else hw)
         loss = detection_loss(model(x), obj, cls, tbox, gt, cells, strides)
         opt.zero_grad()
         loss.backward()
@@ -156,6 +241,10 @@ def train(samples: list[Sample], minutes: float, seed: int = 0, batch: int = 16,
         step += 1
         if log and step % 20 == 0:
             print(f"step {step} t={elapsed:.0f}s loss={loss.item():.3f}", flush=True)
+        if ck is not None and time.monotonic() - t_ck > checkpoint_every_s:
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
+                        "spent_s": time.monotonic() - t0}, ck)
+            t_ck = time.monotonic()
     model.eval()
     return model
 
@@ -188,13 +277,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", required=True, help="output .onnx")
+    ap.add_argument("--gen", action="append", default=[],
+                    help="simgen output folder, rescanned for new scenes (repeatable)")
+    ap.add_argument("--checkpoint", default=None, help="checkpoint file (resumed if present)")
+    ap.add_argument("--drawn-fraction", type=float, default=0.05)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     samples = [s for root in args.sim for s in load_yolo_export(root, args.sim_rgb)]
     print(f"{len(samples)} simulator samples", flush=True)
-    model = train(samples, args.minutes, args.seed)
+    model = train(samples, args.minutes, args.seed, drawn_fraction=args.drawn_fraction,
+                  sim_roots=args.gen, checkpoint=args.checkpoint)
     meta = {"usm_train": json.dumps({"seed": args.seed, "minutes": args.minutes,
-                                     "sim_samples": len(samples), "sim_roots": args.sim})}
+                                     "sim_samples": len(samples), "sim_roots": args.sim,
+                                     "gen_roots": args.gen})}
     export_onnx(model, args.out, meta)
     print(f"wrote {args.out}")
     return 0
