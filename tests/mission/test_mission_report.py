@@ -24,6 +24,16 @@ from usm_autonomy.mission.report import MissionReportNode, state_durations
 S = 1_000_000_000
 
 
+async def test_no_report_when_the_mission_never_started(tmp_path: Path) -> None:
+    bus, workers = Bus(), WorkerPool(1)
+    node = MissionReportNode(NodeContext(bus, SimClock(), workers), "idle", tmp_path / "r")
+    bus.publish(MISSION_STATE, MissionState(0, "IDLE"))
+    await asyncio.sleep(0)
+    await node.stop()
+    workers.shutdown()
+    assert node.written is None and not (tmp_path / "r").exists()
+
+
 def test_state_durations_accumulate_repeated_states() -> None:
     states = [(0, "IDLE", ""), (2 * S, "DP", "start"), (3 * S, "MOVE", "path_valid"),
               (7 * S, "DP", "goal_reached"), (8 * S, "IDLE", "complete")]

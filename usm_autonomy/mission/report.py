@@ -4,8 +4,8 @@ Pure core: :class:`MissionTrace` (what a run produced, as arrays and lists) and
 :func:`write_report` (one figure of the vehicle track over the planned paths, the occupied map
 cells and the pipe points, plus an HTML page with the summary, the time spent in each mission
 state and the event log). Shell: :class:`MissionReportNode` collects the trace from the bus
-during the run and writes the report when the daemon stops, next to the run's recording when
-recording is on, else in ``mission.report_dir``.
+during the run and writes the report when the daemon stops (if the mission started), next to
+the run's recording when recording is on, else in ``mission.report_dir``.
 """
 
 from __future__ import annotations
@@ -178,6 +178,9 @@ class MissionReportNode(Node):
 
     async def stop(self) -> None:
         self._take()
+        if not any(st in ("DP", "MOVE") for _, st, _ in self.trace.states):
+            self.log.info("no mission ran (never left IDLE): no report")
+            return
         stem = "mission-" + _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         import asyncio
 
