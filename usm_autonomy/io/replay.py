@@ -191,10 +191,23 @@ def build_nodes(
     if unknown:
         known = ", ".join(sorted(factories)) or "none registered"
         raise ReplayError(f"unknown node group(s) {', '.join(unknown)}; known: {known}")
+    cfg = as_replay_config(cfg)
     nodes: list[Node] = []
     for n in names:
         nodes.extend(factories[n](cfg, ctx))
     return nodes
+
+
+def as_replay_config(cfg: Any) -> Any:
+    """``cfg`` with ``daemon.source = "replay"``: factories then build their nodes for a replay
+    (e.g. SLAM even when the recorded run used the simulator's oracle)."""
+    import dataclasses
+
+    d = getattr(cfg, "daemon", None)
+    if d is None or not dataclasses.is_dataclass(cfg) or not hasattr(d, "daemon"):
+        return cfg
+    daemon = d.model_copy(update={"daemon": d.daemon.model_copy(update={"source": "replay"})})
+    return dataclasses.replace(cfg, daemon=daemon)
 
 
 def _lazy_factory(target: str) -> Any:
