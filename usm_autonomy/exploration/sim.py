@@ -34,22 +34,12 @@ from usm_autonomy.exploration.selection import (
     wrap_angle,
 )
 from usm_autonomy.mapping.occupancy import GridSpec, OccupancyMap
+from usm_autonomy.mapping.perfect_perception import beam_directions
 from usm_autonomy.sim.world import World
 
-__all__ = ["SimSettings", "TruthSensor", "RunResult", "fibonacci_directions", "run_exploration"]
+__all__ = ["SimSettings", "TruthSensor", "RunResult", "run_exploration"]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def fibonacci_directions(n: int) -> FloatArray:
-    """``n`` near-uniform unit vectors on the sphere (golden-angle spiral)."""
-    if n < 1:
-        raise ValueError(f"need at least one ray direction, got {n}")
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
-    phi = math.pi * (3.0 - math.sqrt(5.0)) * i
-    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
 @dataclass(frozen=True)
@@ -82,7 +72,7 @@ class TruthSensor:
         clearance = world.clearance(spec.centre_of(idx))
         self.clearance_m = clearance.reshape(spec.shape)
         self.solid = self.clearance_m < 0.0
-        self.dirs = fibonacci_directions(n_rays)
+        self.dirs = beam_directions(n_rays)
         self._steps = np.arange(0.5, self.range_m / (0.5 * spec.resolution_m) + 1.0) * (
             0.5 * spec.resolution_m
         )

@@ -227,6 +227,25 @@ class LocalMap:
         return BaJob(kfs, pts, n_fixed)
 
 
+def stereo_point_jacobian(
+    X: FloatArray, Y: FloatArray, Z: FloatArray, fx: float, fy: float, b: float,
+    stereo: npt.NDArray[np.bool_],
+) -> FloatArray:
+    """d [u, v, u_r] / d p_c (n, 3, 3) of the rectified stereo projection (eq. (7.1)); the
+    right-image row is zero where there is no stereo observation."""
+    n = X.size
+    iz, iz2 = 1.0 / Z, 1.0 / (Z * Z)
+    Jp = np.zeros((n, 3, 3))
+    Jp[:, 0, 0] = fx * iz
+    Jp[:, 0, 2] = -fx * X * iz2
+    Jp[:, 1, 1] = fy * iz
+    Jp[:, 1, 2] = -fy * Y * iz2
+    Jp[:, 2, 0] = fx * iz
+    Jp[:, 2, 2] = -fx * (X - b) * iz2
+    Jp[:, 2, :] *= stereo[:, None]
+    return Jp
+
+
 def _project_jac(
     R: FloatArray,
     t: FloatArray,
@@ -250,15 +269,7 @@ def _project_jac(
     if not want_jac:
         return r, None, None
     n = ko.size
-    iz, iz2 = 1.0 / Z, 1.0 / (Z * Z)
-    Jp = np.zeros((n, 3, 3))
-    Jp[:, 0, 0] = fx * iz
-    Jp[:, 0, 2] = -fx * X * iz2
-    Jp[:, 1, 1] = fy * iz
-    Jp[:, 1, 2] = -fy * Y * iz2
-    Jp[:, 2, 0] = fx * iz
-    Jp[:, 2, 2] = -fx * (X - b) * iz2
-    Jp[:, 2, :] *= stereo[:, None]
+    Jp = stereo_point_jacobian(X, Y, Z, fx, fy, b, stereo)
     Jxi = np.zeros((n, 3, 6))  # d p_c / d [dtheta, dt] for R <- Exp(dtheta) R, t <- Exp() t + dt
     Jxi[:, 0, 1], Jxi[:, 0, 2] = pc[:, 2], -pc[:, 1]
     Jxi[:, 1, 0], Jxi[:, 1, 2] = -pc[:, 2], pc[:, 0]

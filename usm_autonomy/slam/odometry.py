@@ -58,6 +58,7 @@ from usm_autonomy.slam.local_mapping import (
     LocalMap,
     LocalMapper,
     LocalMappingConfig,
+    stereo_point_jacobian,
 )
 from usm_autonomy.slam.mono_init import TwoView, triangulate_views, two_view_init
 from usm_autonomy.slam.preintegration import Preintegrated
@@ -169,15 +170,7 @@ def optimise_pose(
             delta = np.sqrt(chi2_gate)
             e = np.sqrt(e2)
             w = np.where(e <= delta, 1.0, delta / np.maximum(e, 1e-12)) * inlier * inv_s2
-            Jp = np.zeros((n, 3, 3))
-            iz, iz2 = 1.0 / Z, 1.0 / (Z * Z)
-            Jp[:, 0, 0] = fx * iz
-            Jp[:, 0, 2] = -fx * X * iz2
-            Jp[:, 1, 1] = fy * iz
-            Jp[:, 1, 2] = -fy * Y * iz2
-            Jp[:, 2, 0] = fx * iz
-            Jp[:, 2, 2] = -fx * (X - b) * iz2
-            Jp[:, 2, :] *= stereo[:, None]
+            Jp = stereo_point_jacobian(X, Y, Z, fx, fy, b, stereo)
             Jxi = np.zeros((n, 3, 6))  # d p_c / d [dtheta, dt] = [-[p_c]x, I]
             Jxi[:, 0, 1], Jxi[:, 0, 2] = pc[:, 2], -pc[:, 1]
             Jxi[:, 1, 0], Jxi[:, 1, 2] = -pc[:, 2], pc[:, 0]

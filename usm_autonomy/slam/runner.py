@@ -127,6 +127,19 @@ def read_csv_ns(path: Path, n_cols: int) -> tuple[npt.NDArray[np.int64], list[li
     return np.asarray(t, dtype=np.int64), rows
 
 
+def euroc_stereo_camera(mav: Path) -> tuple[StereoCamera, StereoRectifier]:
+    """The rectified stereo camera (body extrinsic included) of an EuRoC ``mav0`` folder."""
+    c0 = read_camera_yaml(mav / "cam0" / "sensor.yaml")
+    c1 = read_camera_yaml(mav / "cam1" / "sensor.yaml")
+    T_c1c0 = np.linalg.inv(c1.T_bs) @ c0.T_bs
+    rect = StereoRectifier(c0.K, c0.dist, c1.K, c1.dist, T_c1c0[:3, :3], T_c1c0[:3, 3], c0.size_wh)
+    R_b_rect = c0.T_bs[:3, :3] @ rect.R_rect0.T
+    w, h = c0.size_wh
+    cam = StereoCamera(rect.fx, rect.fy, rect.cx, rect.cy, rect.baseline_m, w, h, R_b_rect,
+                       c0.T_bs[:3, 3].copy())
+    return cam, rect
+
+
 def _mav(root: Path) -> Path:
     for cand in (root / "mav0", root):
         if (cand / "cam0" / "data.csv").is_file():
@@ -154,22 +167,7 @@ def run_euroc(
     mono = mode.startswith("mono")
 
     mav = _mav(root)
-    c0 = read_camera_yaml(mav / "cam0" / "sensor.yaml")
-    c1 = read_camera_yaml(mav / "cam1" / "sensor.yaml")
-    T_c1c0 = np.linalg.inv(c1.T_bs) @ c0.T_bs
-    rect = StereoRectifier(c0.K, c0.dist, c1.K, c1.dist, T_c1c0[:3, :3], T_c1c0[:3, 3], c0.size_wh)
-    R_b_rect = c0.T_bs[:3, :3] @ rect.R_rect0.T
-    cam = StereoCamera(
-        rect.fx,
-        rect.fy,
-        rect.cx,
-        rect.cy,
-        rect.baseline_m,
-        c0.size_wh[0],
-        c0.size_wh[1],
-        R_b_rect,
-        c0.T_bs[:3, 3].copy(),
-    )
+    cam, rect = euroc_stereo_camera(mav)
     t_l, rows_l = read_csv_ns(mav / "cam0" / "data.csv", 2)
     t_r, rows_r = read_csv_ns(mav / "cam1" / "data.csv", 2)
     right_by_t = {int(t): r[0] for t, r in zip(t_r, rows_r, strict=True)}

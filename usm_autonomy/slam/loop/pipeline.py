@@ -32,7 +32,7 @@ from usm_autonomy.slam.loop.closer import KeyframeInput, LoopCloser, LoopConfig
 from usm_autonomy.slam.loop.keyframe import se3, se3_inv
 from usm_autonomy.slam.loop.vocabulary import Vocabulary
 from usm_autonomy.slam.odometry import OdometryConfig, StereoCamera, StereoOdometry
-from usm_autonomy.slam.runner import RunnerError, read_camera_yaml, read_csv_ns
+from usm_autonomy.slam.runner import RunnerError, euroc_stereo_camera, read_csv_ns
 from usm_autonomy.slam.trajectory_io import Trajectory
 
 __all__ = [
@@ -78,22 +78,7 @@ def open_sequence(root: Path) -> EurocSequence:
     mav = next((c for c in (root / "mav0", root) if (c / "cam0" / "data.csv").is_file()), None)
     if mav is None:
         raise RunnerError(f"{root}: not an EuRoC ASL folder (no mav0/cam0/data.csv)")
-    c0 = read_camera_yaml(mav / "cam0" / "sensor.yaml")
-    c1 = read_camera_yaml(mav / "cam1" / "sensor.yaml")
-    T_c1c0 = np.linalg.inv(c1.T_bs) @ c0.T_bs
-    rect = StereoRectifier(c0.K, c0.dist, c1.K, c1.dist, T_c1c0[:3, :3], T_c1c0[:3, 3], c0.size_wh)
-    R_b_rect = c0.T_bs[:3, :3] @ rect.R_rect0.T
-    cam = StereoCamera(
-        rect.fx,
-        rect.fy,
-        rect.cx,
-        rect.cy,
-        rect.baseline_m,
-        c0.size_wh[0],
-        c0.size_wh[1],
-        R_b_rect,
-        c0.T_bs[:3, 3].copy(),
-    )
+    cam, rect = euroc_stereo_camera(mav)
     t_l, rows_l = read_csv_ns(mav / "cam0" / "data.csv", 2)
     t_r, rows_r = read_csv_ns(mav / "cam1" / "data.csv", 2)
     right_by_t = {int(t): r[0] for t, r in zip(t_r, rows_r, strict=True)}
