@@ -48,7 +48,8 @@ def cross_track_m(xy: npt.ArrayLike, polyline_xy: npt.ArrayLike) -> FloatArray:
     L2 = np.maximum((ab**2).sum(axis=1), 1e-12)
     t = np.clip(((p[:, None, :] - a[None]) * ab[None]).sum(axis=2) / L2, 0.0, 1.0)
     foot = a[None] + t[..., None] * ab[None]
-    return np.min(np.linalg.norm(p[:, None, :] - foot, axis=2), axis=1)
+    d: FloatArray = np.min(np.linalg.norm(p[:, None, :] - foot, axis=2), axis=1)
+    return d
 
 
 @dataclass

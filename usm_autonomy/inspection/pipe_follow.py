@@ -242,7 +242,9 @@ class PipeFollower:
         r = p[:, :2] - ax.head_xy
         t = r @ ax.d_xy
         n = r @ np.array([-ax.d_xy[1], ax.d_xy[0]])
-        return (t >= -behind_m) & (t <= ahead_m) & (np.abs(n) <= half_width_m)
+        inside: npt.NDArray[np.bool_] = (t >= -behind_m) & (t <= ahead_m) & (
+            np.abs(n) <= half_width_m)
+        return inside
 
     def _update_axis(self) -> bool:
         """Re-fit the axis around the head and move the head forward while pipe points chain
@@ -369,6 +371,7 @@ class PipeFollower:
         assert ax is not None
         self._update_axis()
         ax = self.axis
+        assert ax is not None  # _update_axis only ever replaces the axis with a better fit
         if np.linalg.norm(ax.head_xy - self.end_xy) <= prm.end_radius_m:
             self.phase = Phase.END
             return None

@@ -81,7 +81,10 @@ def in_view(p_ned: FloatArray, T_w_cam: FloatArray, K: FloatArray, hw: tuple[int
     u = K[0, 0] * p_c[:, 0] / zs + K[0, 2]
     v = K[1, 1] * p_c[:, 1] / zs + K[1, 2]
     rng = np.linalg.norm(p_c, axis=1)
-    return (z > 1e-6) & (rng <= max_range_m) & (u >= 0) & (u < hw[1]) & (v >= 0) & (v < hw[0])
+    seen: npt.NDArray[np.bool_] = (
+        (z > 1e-6) & (rng <= max_range_m) & (u >= 0) & (u < hw[1]) & (v >= 0) & (v < hw[0])
+    )
+    return seen
 
 
 class LabelledCloud:
