@@ -207,6 +207,9 @@ class MissionStateMachine:
                 f": {reason}" if reason else "",
                 extra={"fields": {"previous": prev, "state": res.state, "trigger": trigger}},
             )
+        elif trigger == "path_valid" and prev == "MOVE":
+            # a replanned path while moving: the controller switches to it, no state change
+            log.debug("mission stays in MOVE on a new path%s", f" from {source}" if source else "")
         else:
             log.info(
                 "mission refused %s%s: %s", trigger, f" from {source}" if source else "", res.reason
