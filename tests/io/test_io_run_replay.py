@@ -94,6 +94,12 @@ def run_and_replays(tmp_path_factory: pytest.TempPathFactory) -> tuple[Poses, li
     tmp = tmp_path_factory.mktemp("run_replay")
     rec_dir = tmp / "run"
     cfg_path = write_config(tmp / "cfg", rec_dir, "pool_lin1", sim_rate=0.25)
+    # warm the Numba caches (renderer, SLAM kernels) first: on a cold cache the live run's
+    # first frames would wait for JIT compilation and the run would hold only a pose or two
+    warm = tmp / "warm"
+    _cli("sim", "export", "--scenario", "pool_lin1", "--out", str(warm), "--format", "euroc",
+         "--duration", "1")
+    _cli("slam", "run", str(warm / "pool_lin1"), "--out", str(tmp / "warm.tum"))
     _cli("run", "--config", str(cfg_path), "--duration", "4", "--log-format", "json")
     files = sorted(rec_dir.glob("*.mcap"))
     assert len(files) == 1
