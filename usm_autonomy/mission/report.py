@@ -10,6 +10,7 @@ the run's recording when recording is on, else in ``mission.report_dir``.
 
 from __future__ import annotations
 
+import asyncio
 import datetime as _dt
 import html
 import math
@@ -161,17 +162,17 @@ class MissionReportNode(Node):
             tr.paths_ned.append(np.asarray(m.waypoints_ned, dtype=np.float64).copy())
         for u in occ.drain():
             c = np.asarray(u.centres_ned, dtype=np.float64).reshape(-1, 3)
-            occupied = np.asarray(u.occupied, dtype=bool).reshape(-1)
-            for x, y, z in c[occupied]:
-                key = (math.floor(x / tr.cell_m), math.floor(y / tr.cell_m))
-                tr.occupied_xy[key] = min(tr.occupied_xy.get(key, math.inf), float(z))
+            c = c[np.asarray(u.occupied, dtype=bool).reshape(-1)]
+            c = c[np.argsort(c[:, 2], kind="stable")]  # shallowest first per column
+            cols, first = np.unique(np.floor(c[:, :2] / tr.cell_m).astype(np.int64), axis=0,
+                                    return_index=True)
+            for (i, j), z in zip(cols.tolist(), c[first, 2].tolist(), strict=True):
+                tr.occupied_xy[(i, j)] = min(tr.occupied_xy.get((i, j), math.inf), z)
         for m in self._pipe.drain():
             p = np.asarray(m.p_ned, dtype=np.float64).reshape(-1, 3)
             tr.pipe_ned.append(p[:: max(1, p.shape[0] // 50)].copy())
 
     async def run(self) -> None:
-        import asyncio
-
         while True:
             self._take()
             await asyncio.sleep(0.2)
@@ -182,8 +183,6 @@ class MissionReportNode(Node):
             self.log.info("no mission ran (never left IDLE): no report")
             return
         stem = "mission-" + _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        import asyncio
-
         try:
             self.written = await asyncio.to_thread(write_report, self.trace, self.out_dir, stem)
         except OSError as exc:

@@ -14,10 +14,12 @@ map frame, and the closer's loops, relocalisations, new maps and merges become `
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from usm_autonomy.core.geometry import quat_to_rot, rot_to_quat
 from usm_autonomy.core.messages import (
     Event,
     HealthLevel,
@@ -91,7 +93,7 @@ class SlamNode(Node):
             left, right = self.rectifier.rectify(left, right)
         res = self.odo.process(frame.t_ns, left, right)
         if self.loop is not None and res.is_keyframe and self.odo.keyframes:
-            from usm_autonomy.slam.loop.closer import KeyframeInput
+            from usm_autonomy.slam.loop.closer import KeyframeInput  # only with loop closing
 
             kf = self.odo.keyframes[-1]
             self.loop.add_keyframe(KeyframeInput(
@@ -119,10 +121,6 @@ class SlamNode(Node):
         or merge has corrected the map: bit-identical to the odometry, hence replayable)."""
         if self.loop is None or not any(e.kind in ("loop", "merge") for e in self.loop.events):
             return odom
-        from dataclasses import replace
-
-        from usm_autonomy.core.geometry import quat_to_rot, rot_to_quat
-
         M = self.loop.map_from_odom()[0]
         R = M[:3, :3] @ quat_to_rot(np.asarray(odom.q_wb))
         return replace(odom, p_m=M[:3, :3] @ odom.p_m + M[:3, 3], q_wb=rot_to_quat(R),
