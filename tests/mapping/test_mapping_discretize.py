@@ -49,6 +49,52 @@ def test_traversal_matches_a_reference_voxel_walk() -> None:
         assert free == want
 
 
+def test_batched_rays_match_the_reference_walk_cell_for_cell() -> None:
+    """A whole cloud at once (the blocked, vectorised path): short rays that cross zero, one
+    or a few cell boundaries, rays cut at the range and rays leaving the grid; the free cells
+    must be the union of the reference walks, the occupied ones the end cells in range."""
+    m = OccupancyMap(GridSpec.from_bounds([-4, -4, -4], [4, 4, 4], 0.5), None, 3.0)
+    sensor = np.array([0.13, -0.21, 0.37])
+    rng = np.random.default_rng(11)
+    u = rng.normal(size=(700, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    ends = sensor + u * rng.uniform(0.05, 6.0, size=(700, 1))  # many cut, some leave the grid
+    m.insert_cloud(ends, sensor)
+    origin = m.spec.origin
+    s = (sensor - origin) / 0.5
+    hits: set[tuple[int, int, int]] = set()
+    free_want: set[tuple[int, int, int]] = set()
+    n = np.array(m.spec.shape)
+    for e in ends:
+        d = e - sensor
+        r = float(np.linalg.norm(d))
+        cut = r > 3.0
+        e_cut = sensor + d * (3.0 / r) if cut else e
+        g = (e_cut - origin) / 0.5
+        # clip the segment to the grid box (the walk ends at the last cell inside)
+        t1 = 1.0
+        for a in range(3):
+            if g[a] != s[a]:
+                for bound in (0.0, float(n[a])):
+                    t = (bound - s[a]) / (g[a] - s[a])
+                    if 0.0 < t < t1:
+                        t1 = t
+        leaves = t1 < 1.0
+        g_in = s + (g - s) * t1
+        cells = _walk(s, g_in)
+        j = tuple(min(max(math.floor(v), 0), int(n[a]) - 1) for a, v in enumerate(g_in))
+        if leaves:
+            cells.add(j)
+        elif not cut:
+            hits.add(j)
+        free_want |= cells
+    free_want -= hits
+    got_free = {tuple(v) for v in np.argwhere(m.label_grid() == LABEL_FREE)}
+    got_occ = {tuple(v) for v in np.argwhere(m.label_grid() == LABEL_OCCUPIED)}
+    assert got_occ == hits
+    assert got_free == free_want
+
+
 def test_discretized_insertion_casts_one_ray_per_end_cell_to_its_centre() -> None:
     m = _map()
     sensor = np.array([0.1, 0.2, 0.3])
