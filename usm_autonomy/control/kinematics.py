@@ -474,6 +474,43 @@ def _so3_exp(w: FloatArray) -> FloatArray:
     return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / (th * th)) * (K @ K)
 
 
+@numba.njit(cache=True, nogil=True)
+def _euler_step(
+    R: FloatArray,
+    p: FloatArray,
+    q: FloatArray,
+    tw: FloatArray,
+    qd: FloatArray,
+    h: float,
+    v_c: FloatArray,
+    rate: float,
+    q_min: FloatArray,
+    q_max: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The arithmetic of :func:`integrate_kinematics` (eq. (15.28)) on validated arrays."""
+    v_w = R @ tw[:3] + v_c
+    p_new = p + h * v_w
+    w = h * tw[3:]
+    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    E = np.eye(3) + K
+    if th >= 1e-12:
+        E = np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / (th * th)) * (K @ K)
+    Rn = R @ E
+    # ZYX Euler angles of Rn, then the rotation with roll zero (assumption 15.2.2)
+    theta = -math.asin(max(-1.0, min(1.0, Rn[2, 0])))
+    psi = math.atan2(Rn[1, 0], Rn[0, 0])
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    R_new = np.array([[cp * ct, -sp, cp * st], [sp * ct, cp, sp * st], [-st, 0.0, ct]])
+    q_new = q + h * np.minimum(np.maximum(qd, -rate), rate)
+    q_new = np.minimum(np.maximum(q_new, q_min), q_max)
+    return R_new, p_new, q_new
+
+
+_NO_CURRENT = np.zeros(3)
+
+
 def integrate_kinematics(
     geometry: UsmGeometry,
     state: UsmState,
@@ -497,17 +534,23 @@ def integrate_kinematics(
         raise GeometryError(f"dt_s must be finite and non-negative, got {dt_s}")
     if not (np.all(np.isfinite(tw)) and np.all(np.isfinite(qd))):
         raise GeometryError("twist_b and qdot must be finite")
-    R = np.asarray(state.R_wb, dtype=float)
-    v_w = R @ tw[:3]
-    if current_ned_m_s is not None:
-        v_w = v_w + np.asarray(current_ned_m_s, dtype=float).reshape(3)
-    p_new = np.asarray(state.p_w, dtype=float) + h * v_w
-    R_new = R @ _so3_exp(h * tw[3:])
-    _, theta, psi = euler_zyx(R_new)
-    R_new = rotation_zyx(0.0, theta, psi)
-    rate = geometry.joint_rate_limit_rad_s
-    q_new = np.asarray(state.q, dtype=float) + h * np.clip(qd, -rate, rate)
-    q_new = np.clip(q_new, geometry.q_min, geometry.q_max)
+    v_c = (
+        _NO_CURRENT
+        if current_ned_m_s is None
+        else np.asarray(current_ned_m_s, dtype=float).reshape(3)
+    )
+    R_new, p_new, q_new = _euler_step(
+        np.ascontiguousarray(state.R_wb, dtype=float),
+        np.asarray(state.p_w, dtype=float),
+        np.asarray(state.q, dtype=float),
+        tw,
+        qd,
+        h,
+        v_c,
+        float(geometry.joint_rate_limit_rad_s),
+        geometry.q_min,
+        geometry.q_max,
+    )
     return UsmState(R_wb=R_new, p_w=p_new, q=q_new)
 
 

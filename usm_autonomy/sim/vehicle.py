@@ -1,6 +1,6 @@
 """Kinematic USM for the simulator: the control module's link chain driven by commands.
 
-The vehicle integrates the commanded base twist and joint rates with
+The vehicle integrates the commanded base twist and joint rates with the kernel of
 ``usm_autonomy.control.kinematics.integrate_kinematics`` (eq. (15.28): Euler step, joint rates
 saturated at the joint-rate limit, joint limits enforced, roll held at zero, assumption 15.2.2),
 so the simulator and the controller share one forward-kinematics model (D-H, eq. (2.5)). Two
@@ -20,7 +20,7 @@ import numpy as np
 from usm_autonomy.config.schema import VehicleFile
 from usm_autonomy.control.kinematics import (
     UsmState,
-    integrate_kinematics,
+    _euler_step,
     link_frames,
     rotation_zyx,
 )
@@ -87,6 +87,9 @@ class KinematicUsm:
         self.twist = np.zeros(6)
         self.qdot = np.zeros(g.n_joints)
         self.sensor_index = g.n_links - 1 if sec.sensor_link == "head" else g.base_index
+        self._rate = float(g.joint_rate_limit_rad_s)
+        self._zero_twist = np.zeros(6)
+        self._zero_qdot = np.zeros(g.n_joints)
 
     def command(self, twist_b: np.ndarray, qdot: np.ndarray, t_s: float) -> None:
         """Set the commanded base twist [u, v, w, p, q, r] (FRD) and joint rates."""
@@ -109,9 +112,11 @@ class KinematicUsm:
         self.cmd_t_s = t_s
 
     def _step(self, h: float) -> None:
+        """One fixed step: command lag, current, then eq. (15.28) (``integrate_kinematics``'s
+        kernel, called directly: the commands were validated by :meth:`command`)."""
         if self.t_s - self.cmd_t_s > self.sec.command_timeout_s:
-            tw_c = np.zeros(6)
-            qd_c = np.zeros_like(self.qdot)
+            tw_c = self._zero_twist
+            qd_c = self._zero_qdot
         else:
             tw_c, qd_c = self.twist_cmd, self.qdot_cmd
         if self.sec.response_s > 0:
@@ -122,7 +127,12 @@ class KinematicUsm:
             self.twist = tw_c.copy()
             self.qdot = qd_c.copy()
         vc = self.current.step(h)
-        self.state = integrate_kinematics(self.geometry, self.state, self.twist, self.qdot, h, vc)
+        s = self.state
+        g = self.geometry
+        R, p, q = _euler_step(
+            s.R_wb, s.p_w, s.q, self.twist, self.qdot, h, vc, self._rate, g.q_min, g.q_max
+        )
+        self.state = UsmState(R, p, q)
         self.t_s += h
 
     def advance_to(self, t_s: float) -> None:
