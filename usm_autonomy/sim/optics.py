@@ -71,6 +71,7 @@ class WaterOptics:
     surface_irradiance: float
     ambient_fraction: float
     caustics: float
+    caustic_blur_m: float
     snow_per_m3: float
     max_range_m: float
     lights_on: bool
@@ -108,6 +109,7 @@ def water_optics(water: WaterSection, lights: LightsSection) -> WaterOptics:
         surface_irradiance=water.surface_irradiance,
         ambient_fraction=water.ambient_fraction,
         caustics=water.caustics,
+        caustic_blur_m=water.caustic_blur_m,
         snow_per_m3=water.marine_snow_per_m3,
         max_range_m=water.max_range_m,
         lights_on=lights.on,

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
 from usm_autonomy.sim.camera_model import PinholeRadtan
 from usm_autonomy.sim.heightfield_cast import FAST_MATH
@@ -36,9 +37,9 @@ _NOISE_LEN = 1 << 20
 METER_STRIDE = 16  # exposure metering renders every 16th pixel (of rows and columns) first
 SLOPE_BLOCK = 8  # cells per block of the marching slope bound
 LUT_PER_M = 100.0  # range / depth resolution of the attenuation tables (1 cm)
-#: caustic tiles by id of the world's caustic texture: (texture, t_s, tile); the texture is kept
-#: referenced so its id stays unique while the entry lives
-_CAUSTIC_SHARED: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}
+#: caustic tiles by (id of the world's caustic texture, blur): (texture, t_s, tile); the texture
+#: is kept referenced so its id stays unique while the entry lives
+_CAUSTIC_SHARED: dict[tuple[int, float], tuple[np.ndarray, float, np.ndarray]] = {}
 
 
 def block_shallowest(depth: np.ndarray, block: int, shape: tuple[int, ...]) -> np.ndarray:
@@ -202,6 +203,10 @@ class Renderer:
         self._snow_size = rng.uniform(0.0008, 0.003, n_snow)
         self._caustic_src = world.atlas.images[TEX_CAUSTIC]
         base = self._caustic_src[..., 0].astype(np.float32) / 128.0
+        if optics.caustic_blur_m > 0.0:
+            # the light source's extent spreads every caustic line (the tile spans 1 m)
+            base = gaussian_filter(base, optics.caustic_blur_m * base.shape[0], mode="wrap")
+            base = (base / base.mean()).astype(np.float32)
         self._caustic_base = base
         self._caustic_base_t = np.ascontiguousarray(base.T)
         self._caustic_flat = np.ones((2, 2), np.float32)
@@ -329,7 +334,7 @@ class Renderer:
         cached = self._caustic_cache
         if cached is not None and cached[0] == t_s:
             return cached[1]
-        key = id(self._caustic_src)
+        key = (id(self._caustic_src), self.optics.caustic_blur_m)
         shared = _CAUSTIC_SHARED.get(key)
         if shared is not None and shared[0] is self._caustic_src and shared[1] == t_s:
             tile = shared[2]

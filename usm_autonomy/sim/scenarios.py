@@ -94,6 +94,15 @@ class WaterSection(Section):
         ge=0.0,
         le=1.0,
     )
+    caustic_blur_m: float = param(
+        0.0,
+        unit="m",
+        description="Gaussian blur (sigma) of the caustic pattern from the light source's "
+        "angular size: 0 for a point-like source such as the sun; under ceiling lights of "
+        "~5-10 deg radius, 1 m of water spreads each caustic line over 0.05-0.1 m.",
+        ge=0.0,
+        le=0.5,
+    )
     marine_snow_per_m3: float = param(
         0.0, unit="1/m^3", description="Density of marine-snow particles.", ge=0.0, le=200.0
     )
