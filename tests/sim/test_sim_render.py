@@ -230,3 +230,40 @@ def test_lower_resolution_presets(preset: str, shape: tuple[int, int]) -> None:
     res = eng.render_stereo(0, 2.0, m, 0)
     assert res.left.image.shape == (*shape, 3) and res.right.depth_m.shape == shape
     assert eng.rig.left.fx == pytest.approx(300.0 * shape[1] / 644, rel=0.01)
+
+
+def _orb_inliers(a: np.ndarray, b: np.ndarray) -> int:
+    """Homography-RANSAC inliers of ratio-tested ORB matches between two grey images."""
+    orb = cv2.ORB_create(nfeatures=1000, fastThreshold=12)
+    ka, da = orb.detectAndCompute(a, None)
+    kb, db = orb.detectAndCompute(b, None)
+    pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(da, db, k=2)
+    good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < 0.8 * p[1].distance]
+    if len(good) < 8:
+        return 0
+    pa = np.float32([ka[m.queryIdx].pt for m in good])
+    pb = np.float32([kb[m.trainIdx].pt for m in good])
+    _, mask = cv2.findHomography(pa, pb, cv2.RANSAC, 3.0)
+    return int(mask.sum()) if mask is not None else 0
+
+
+def test_blurred_caustics_keep_a_revisited_place_recognisable(pool: SimEngine) -> None:
+    """The pool's caustics move with time; blurred by the ceiling lights' extent
+    (``caustic_blur_m``) they modulate the floor softly, so the same view 60 s later still
+    matches, while sun-sharp caustics of the same strength replace most features."""
+    assert pool.scn.water.caustic_blur_m > 0.0 and pool.scn.water.caustics > 0.0
+    T = _look_down([3.0, 1.7, 0.5])
+    sharp_scn = pool.scn.model_copy(
+        update={"water": pool.scn.water.model_copy(update={"caustic_blur_m": 0.0})}
+    )
+    sharp = SimEngine(sharp_scn, pool.path)
+    out = {}
+    for name, eng in (("blurred", pool), ("sharp", sharp)):
+        r = eng.renderers[0]
+        tile = r.caustic_tile(10.0)
+        assert abs(float(tile.mean()) - 1.0) < 0.02  # blur keeps the mean illumination
+        grey = [cv2.cvtColor(r.render(T, t, seed=k).image, cv2.COLOR_RGB2GRAY)
+                for k, t in enumerate((10.0, 70.0))]
+        out[name] = (float(tile.std()), _orb_inliers(*grey))
+    assert out["blurred"][0] < 0.5 * out["sharp"][0]
+    assert out["blurred"][1] >= 100 > 3 * out["sharp"][1], out
