@@ -154,3 +154,33 @@ def test_mono_inertial_waits_while_scale_is_unobservable() -> None:
     assert not odo.scale_known and odo.inertial_result is None
     assert SlamStatus.LOST not in states and states[-1] is SlamStatus.INITIALISING
     assert len(est) == 0
+
+
+def test_inertial_alignment_is_robust_to_jittered_visual_rotations() -> None:
+    """A monocular map's keyframe rotations jitter by ~0.4 deg before bundle adjustment; the
+    alignment takes the body rotations from the gyro (chained from the first keyframe), so the
+    scale stays right, whereas rotating the IMU deltas with the jittered rotations biases it."""
+    t_kf = np.arange(0.0, 3.0, 0.25)
+    rng = np.random.default_rng(4)
+    R_true = [_pose(t)[0] for t in t_kf]
+    R_jit = [R @ exp_so3(rng.normal(0.0, 0.007, 3)) for R in R_true]
+    s_true = 2.5
+    p_vis = np.array([_pose(t)[1] for t in t_kf]) / s_true
+    pims, acc = [], []
+    for t0, t1 in zip(t_kf[:-1], t_kf[1:], strict=True):
+        ts, w, a = _imu_window(t0, t1)
+        pim = Preintegrated()
+        pim.integrate(w, a, np.full(ts.size, 1.0 / 200.0))
+        pims.append(pim)
+        acc.append(a)
+    cfg = InertialInitConfig(max_scale_rel_sigma=1.0)
+    res = align_visual_inertial(list(t_kf), R_jit, p_vis, pims, np.vstack(acc), np.zeros(3), cfg)
+    assert not isinstance(res, str), res
+    assert res.scale == pytest.approx(s_true, rel=0.03)
+    np.testing.assert_allclose(res.bg, 0.0, atol=2e-4)  # the prior keeps the jitter out
+    visual = InertialInitConfig(max_scale_rel_sigma=1.0, gyro_rotations=False)
+    old = align_visual_inertial(
+        list(t_kf), R_jit, p_vis, pims, np.vstack(acc), np.zeros(3), visual
+    )
+    err_old = abs(old.scale / s_true - 1.0) if not isinstance(old, str) else np.inf
+    assert err_old > 2 * abs(res.scale / s_true - 1.0)

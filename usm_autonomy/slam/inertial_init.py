@@ -4,11 +4,18 @@ Over the first keyframes of an up-to-scale visual trajectory (thesis section 7.3
 the scheme of Mur-Artal & Tardos' visual-inertial ORB-SLAM and VINS-Mono's linear alignment):
 
 1. gyro bias: one Gauss-Newton step on ``sum ||Log((dR_ij Exp(J_bg dbg))^T R_bi^T R_bj)||^2``
-   (rotation residual of Forster eq. (45) with the bias correction of eq. (44));
-2. linear alignment of positions and velocities with the preintegrated ``dp``, ``dv``
+   (rotation residual of Forster eq. (45) with the bias correction of eq. (44)), with a
+   Gaussian prior on the bias (a tactical-grade gyro's turn-on bias is far smaller than what
+   the jitter of a monocular map's rotations would make of it);
+2. body rotations from the gyro: ``R_b(k+1) = R_b(k) dR_k(bg)`` chained from the first
+   keyframe's visual rotation. Before bundle adjustment a monocular map's keyframe rotations
+   jitter by ~0.4 deg; rotating the preintegrated ``dp`` and ``dv`` with them tilts 9.81 m/s^2
+   of gravity by ~0.07 m/s^2, as much as a walking rig's acceleration, and biased the scale by
+   20-45 % on the pool sequences (measured: ``tests/slam/test_slam_modes.py``);
+3. linear alignment of positions and velocities with the preintegrated ``dp``, ``dv``
    (Forster eq. (38)) for the unknowns ``[v_0 .. v_n, g_w, s]``, the camera-IMU lever arm
    included (``p_wb = s p_wc - R_wb p_bc``);
-3. refinement with ``|g_w|`` fixed to the known gravity.
+4. refinement with ``|g_w|`` fixed to the known gravity.
 
 Success criteria (all must hold, otherwise the reason is returned and initialisation is
 retried on later keyframes): enough keyframes and time span, enough accelerometer excitation,
@@ -27,7 +34,13 @@ import numpy.typing as npt
 from usm_autonomy.slam.preintegration import Preintegrated
 from usm_autonomy.slam.so3 import log_so3, right_jacobian_inv
 
-__all__ = ["InertialInitConfig", "InertialInit", "gyro_bias", "align_visual_inertial"]
+__all__ = [
+    "InertialInitConfig",
+    "InertialInit",
+    "gyro_bias",
+    "gyro_rotations",
+    "align_visual_inertial",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -42,6 +55,9 @@ class InertialInitConfig:
     gravity_m_s2: float = 9.81
     gravity_tol: float = 0.1  # relative error of the free gravity magnitude
     max_scale_rel_sigma: float = 0.05  # 1-sigma of the scale from the least-squares fit
+    gyro_bias_prior_rad_s: float = 1e-4  # 1-sigma prior of the gyro bias (0: no prior)
+    visual_rotation_sigma_rad: float = 5e-3  # 1-sigma of one keyframe pair's visual rotation
+    gyro_rotations: bool = True  # body rotations chained from the gyro (else the visual ones)
 
 
 @dataclass(frozen=True)
@@ -55,8 +71,13 @@ class InertialInit:
     gravity_free_m_s2: float
 
 
-def gyro_bias(R_wb: Sequence[FloatArray], pims: Sequence[Preintegrated]) -> FloatArray:
-    """Gyro bias from keyframe rotations and the preintegrated rotations between them."""
+def gyro_bias(
+    R_wb: Sequence[FloatArray], pims: Sequence[Preintegrated], prior_weight: float = 0.0
+) -> FloatArray:
+    """Gyro bias from keyframe rotations and the preintegrated rotations between them.
+
+    ``prior_weight`` = (rotation residual sigma / bias prior sigma)^2 pulls the estimate to 0.
+    """
     H = np.zeros((3, 3))
     g = np.zeros(3)
     for k, pim in enumerate(pims):
@@ -64,7 +85,18 @@ def gyro_bias(R_wb: Sequence[FloatArray], pims: Sequence[Preintegrated]) -> Floa
         J = right_jacobian_inv(e) @ pim.dR_dbg  # d e / d bg  ~ -J, sign folded into solve
         H += J.T @ J
         g += J.T @ e
-    return np.linalg.solve(H + 1e-9 * np.eye(3), g)
+    return np.linalg.solve(H + (prior_weight + 1e-9) * np.eye(3), g)
+
+
+def gyro_rotations(
+    R_wb0: FloatArray, pims: Sequence[Preintegrated], bg: FloatArray
+) -> list[FloatArray]:
+    """Body rotations at the keyframes from the first one and the bias-corrected ``dR``."""
+    out = [np.asarray(R_wb0, dtype=np.float64)]
+    zero = np.zeros(3)
+    for pim in pims:
+        out.append(out[-1] @ pim.corrected(bg, zero)[0])
+    return out
 
 
 def _solve(
@@ -140,7 +172,12 @@ def align_visual_inertial(
     acc_std = float(np.linalg.norm(np.std(accel_m_s2, axis=0))) if len(accel_m_s2) else 0.0
     if acc_std < c.min_accel_std_m_s2:
         return f"accelerometer excitation {acc_std:.3f} m/s^2 (< {c.min_accel_std_m_s2:g})"
-    bg = gyro_bias(R_wb, pims)
+    prior = 0.0
+    if c.gyro_bias_prior_rad_s > 0.0:
+        prior = (c.visual_rotation_sigma_rad / c.gyro_bias_prior_rad_s) ** 2
+    bg = gyro_bias(R_wb, pims, prior)
+    if c.gyro_rotations:
+        R_wb = gyro_rotations(R_wb[0], pims, bg)
     v, g, s, _ = _solve(p_wc, R_wb, pims, bg, p_bc, None)
     g_free = float(np.linalg.norm(g))
     if not s > 0.0:
