@@ -251,6 +251,11 @@ class StereoOdometry:
         self._vi_kfs: list[tuple[int, FloatArray, FloatArray]] = []
         self._imu_hist: deque[tuple[int, FloatArray, FloatArray]] = deque(maxlen=125 * 40)
         self._map_t_ns: int | None = None
+        # the inertial initialisation scales the map about this point, from this keyframe id on
+        # (the first map: the origin and every keyframe; a map restarted after a loss: its
+        # first keyframe)
+        self._scale_origin = np.zeros(3)
+        self._scale_from_kf = 0
         self.scale_known = not self.mono
         self.inertial_result: InertialInit | None = None
         self.init_note = ""
@@ -510,6 +515,16 @@ class StereoOdometry:
         pw = tv.p_c0 * s @ R_ref.T + p_ref
         sel = np.asarray(rows)[tv.index]
         self._reset_local_map()
+        if self.inertial and self.scale_known:
+            # a metric map was lost: the restarted monocular map takes its scale from a new
+            # inertial initialisation (the dead-reckoned baseline is only provisional: the
+            # velocity of a failing track is suspect)
+            self.scale_known = False
+            self._vi_kfs.clear()
+            self._imu_hist.clear()
+            self._imu_hist.extend(x for x in self._imu if x[0] >= t_ref)
+            self._scale_origin = np.asarray(p_ref, dtype=np.float64).copy()
+            self._scale_from_kf = self.n_keyframes
         for k, p in zip(sel, pw, strict=True):
             self._map[int(f.ids[k])] = p
         self._add_keyframe(t_ref, ids_ref, uv_ref, img_ref, R_ref, p_ref)
@@ -540,6 +555,12 @@ class StereoOdometry:
             if dt.size and dt.sum() > 0.9 * (t1 - t0) * 1e-9:
                 pim.integrate(w, a, dt)
             pims.append(pim)
+        gaps = [k for k, p in enumerate(pims) if p.dt_s <= 0.0]
+        if gaps:  # start after the last interval without IMU samples
+            kfs, pims = kfs[gaps[-1] + 1 :], pims[gaps[-1] + 1 :]
+            if len(kfs) < 2:
+                self.reason = "inertial init not yet possible: IMU samples missing"
+                return
         acc = np.array([x[2] for x in self._imu_hist if x[0] >= kfs[0][0]]).reshape(-1, 3)
         res = align_visual_inertial(
             [k[0] * 1e-9 for k in kfs], [k[1] for k in kfs], np.array([k[2] for k in kfs]),
@@ -554,12 +575,17 @@ class StereoOdometry:
         ax = np.cross(g_dir, target)
         sn, cs = float(np.linalg.norm(ax)), float(np.dot(g_dir, target))
         R_al = np.eye(3) if sn < 1e-12 else exp_so3(ax / sn * np.arctan2(sn, cs))
+        o = self._scale_origin
+
+        def scaled(p: FloatArray) -> FloatArray:
+            return o + R_al @ (s * (p - o))
+
         for k in self._map:
-            self._map[k] = R_al @ (s * self._map[k])
+            self._map[k] = scaled(self._map[k])
         for k, (R0, p0, uv0) in list(self._first_obs.items()):
-            self._first_obs[k] = (R_al @ R0, R_al @ (s * p0), uv0)
+            self._first_obs[k] = (R_al @ R0, scaled(p0), uv0)
         self._R_wc = _orthonormalise(R_al @ self._R_wc)
-        self._p_wc = R_al @ (s * self._p_wc)
+        self._p_wc = scaled(self._p_wc)
         self._vel_p = s * self._vel_p
         self._v_m = R_al @ res.v_w[-1]
         self._bg = res.bg
@@ -567,15 +593,16 @@ class StereoOdometry:
         self.keyframes.clear()
         for kf in old:
             T = kf.T_map_cam.copy()
-            T[:3, :3] = R_al @ T[:3, :3]
-            T[:3, 3] = R_al @ (s * T[:3, 3])
+            if kf.kf_id >= self._scale_from_kf:
+                T[:3, :3] = R_al @ T[:3, :3]
+                T[:3, 3] = scaled(T[:3, 3])
             self.keyframes.append(Keyframe(kf.t_ns, kf.kf_id, T, kf.point_ids, kf.image))
         self.inertial_result = res
         self.scale_known = True
         self._epoch += 1
         for kf_obs in self.local_map.kfs.values():
             kf_obs.R_wc = R_al @ kf_obs.R_wc
-            kf_obs.p_wc = R_al @ (s * kf_obs.p_wc)
+            kf_obs.p_wc = scaled(kf_obs.p_wc)
         self._vi_kfs.clear()
         self._imu_hist.clear()
         since = 0.0 if self._map_t_ns is None else (t_ns - self._map_t_ns) * 1e-9
