@@ -184,3 +184,45 @@ def test_inertial_alignment_is_robust_to_jittered_visual_rotations() -> None:
     )
     err_old = abs(old.scale / s_true - 1.0) if not isinstance(old, str) else np.inf
     assert err_old > 2 * abs(res.scale / s_true - 1.0)
+
+
+@pytest.mark.slow
+def test_mono_inertial_initialises_a_map_restarted_after_a_loss_on_its_own_keyframes() -> None:
+    """A monocular map lost (here before its inertial initialisation succeeded) restarts; the
+    new map is initialised from its own keyframes and IMU samples only, scaled about its first
+    keyframe. Mixing in the lost map's keyframes gave a scale of 2.9 instead of 1 here. The
+    test trajectory accelerates gently: the scale criterion is relaxed."""
+    init = InertialInitConfig(min_keyframes=5, max_scale_rel_sigma=1.0)
+    odo = StereoOdometry(
+        CAM, OdometryConfig(mode="mono_inertial", init_min_shift_px=8.0, inertial_init=init)
+    )
+    t_last = None
+    lost_at = 100
+    black = set(range(lost_at, lost_at + 3))
+    known, est, gt = [], [], []
+    t_restart = None
+    for k, (t_ns, R, p, left, right) in enumerate(_sequence(220)):
+        t = (t_ns - T0_NS) * 1e-9
+        ts, w, a = _imu_window(t - 0.5 if t_last is None else t_last, t)
+        for tk, wk, ak in zip(ts, w, a, strict=True):
+            odo.add_imu(T0_NS + int(round(tk * 1e9)), wk, ak)
+        t_last = t
+        if k in black:
+            left = np.zeros_like(left)
+        was_lost = odo.status is SlamStatus.LOST
+        res = odo.process(t_ns, left, right)
+        if was_lost and res.status is SlamStatus.INITIALISING and t_restart is None:
+            t_restart = t_ns
+        if t_restart is not None and odo._vi_kfs:
+            assert odo._vi_kfs[0][0] >= t_restart - 1_000_000_000  # the new map's keyframes only
+        known.append(odo.scale_known)
+        if k > lost_at + 3 and res.metric and res.status is SlamStatus.TRACKING:
+            est.append((t_ns * 1e-9, res.p_mb, rot_to_quat(res.R_mb)))
+            gt.append((t_ns * 1e-9, p, rot_to_quat(R)))
+    assert t_restart is not None and not known[lost_at]
+    assert known[-1], "the restarted map never got its scale"
+    assert len(est) >= 10
+    e = Trajectory(*(np.array([r[j] for r in est]) for j in range(3)))
+    g = Trajectory(*(np.array([r[j] for r in gt]) for j in range(3)))
+    _, al = align_trajectory(e, g, "sim3")
+    assert al.scale == pytest.approx(1.0, rel=0.15)

@@ -515,10 +515,10 @@ class StereoOdometry:
         pw = tv.p_c0 * s @ R_ref.T + p_ref
         sel = np.asarray(rows)[tv.index]
         self._reset_local_map()
-        if self.inertial and self.scale_known:
-            # a metric map was lost: the restarted monocular map takes its scale from a new
+        if self.inertial and self.n_keyframes > 0:
+            # a map was lost: the restarted monocular map takes its scale from its own
             # inertial initialisation (the dead-reckoned baseline is only provisional: the
-            # velocity of a failing track is suspect)
+            # velocity of a failing track is suspect), over its own keyframes only
             self.scale_known = False
             self._vi_kfs.clear()
             self._imu_hist.clear()
