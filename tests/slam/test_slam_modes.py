@@ -76,12 +76,8 @@ def _imu_window(t0: float, t1: float, rate: float = 200.0):
     return ts, np.array(w), np.array(a)
 
 
-def test_inertial_alignment_recovers_scale_and_gravity() -> None:
-    t_kf = np.arange(0.0, 3.0, 0.25)
-    R_wb = [_pose(t)[0] for t in t_kf]
-    p_true = np.array([_pose(t)[1] for t in t_kf])
-    s_true = 2.5
-    p_vis = p_true / s_true
+def _preintegrated(t_kf: np.ndarray) -> tuple[list[Preintegrated], np.ndarray]:
+    """Preintegrated IMU between consecutive keyframe times, and all specific-force samples."""
     pims, acc = [], []
     for t0, t1 in zip(t_kf[:-1], t_kf[1:], strict=True):
         ts, w, a = _imu_window(t0, t1)
@@ -89,8 +85,18 @@ def test_inertial_alignment_recovers_scale_and_gravity() -> None:
         pim.integrate(w, a, np.full(ts.size, 1.0 / 200.0))
         pims.append(pim)
         acc.append(a)
+    return pims, np.vstack(acc)
+
+
+def test_inertial_alignment_recovers_scale_and_gravity() -> None:
+    t_kf = np.arange(0.0, 3.0, 0.25)
+    R_wb = [_pose(t)[0] for t in t_kf]
+    p_true = np.array([_pose(t)[1] for t in t_kf])
+    s_true = 2.5
+    p_vis = p_true / s_true
+    pims, acc = _preintegrated(t_kf)
     res = align_visual_inertial(
-        list(t_kf), R_wb, p_vis, pims, np.vstack(acc), np.zeros(3), InertialInitConfig()
+        list(t_kf), R_wb, p_vis, pims, acc, np.zeros(3), InertialInitConfig()
     )
     assert not isinstance(res, str), res
     assert res.scale == pytest.approx(s_true, rel=0.02)
@@ -98,7 +104,7 @@ def test_inertial_alignment_recovers_scale_and_gravity() -> None:
     assert abs(res.gravity_free_m_s2 - 9.81) < 0.1
     np.testing.assert_allclose(res.bg, 0.0, atol=1e-3)
     # success criteria give reasons
-    few = align_visual_inertial(list(t_kf[:3]), R_wb[:3], p_vis[:3], pims[:2], acc[0], np.zeros(3))
+    few = align_visual_inertial(list(t_kf[:3]), R_wb[:3], p_vis[:3], pims[:2], acc, np.zeros(3))
     assert isinstance(few, str) and "keyframes" in few
     still = align_visual_inertial(
         list(t_kf), R_wb, p_vis, pims, np.tile(-G_W, (50, 1)), np.zeros(3)
@@ -166,21 +172,15 @@ def test_inertial_alignment_is_robust_to_jittered_visual_rotations() -> None:
     R_jit = [R @ exp_so3(rng.normal(0.0, 0.007, 3)) for R in R_true]
     s_true = 2.5
     p_vis = np.array([_pose(t)[1] for t in t_kf]) / s_true
-    pims, acc = [], []
-    for t0, t1 in zip(t_kf[:-1], t_kf[1:], strict=True):
-        ts, w, a = _imu_window(t0, t1)
-        pim = Preintegrated()
-        pim.integrate(w, a, np.full(ts.size, 1.0 / 200.0))
-        pims.append(pim)
-        acc.append(a)
+    pims, acc = _preintegrated(t_kf)
     cfg = InertialInitConfig(max_scale_rel_sigma=1.0)
-    res = align_visual_inertial(list(t_kf), R_jit, p_vis, pims, np.vstack(acc), np.zeros(3), cfg)
+    res = align_visual_inertial(list(t_kf), R_jit, p_vis, pims, acc, np.zeros(3), cfg)
     assert not isinstance(res, str), res
     assert res.scale == pytest.approx(s_true, rel=0.03)
     np.testing.assert_allclose(res.bg, 0.0, atol=2e-4)  # the prior keeps the jitter out
     visual = InertialInitConfig(max_scale_rel_sigma=1.0, gyro_rotations=False)
     old = align_visual_inertial(
-        list(t_kf), R_jit, p_vis, pims, np.vstack(acc), np.zeros(3), visual
+        list(t_kf), R_jit, p_vis, pims, acc, np.zeros(3), visual
     )
     err_old = abs(old.scale / s_true - 1.0) if not isinstance(old, str) else np.inf
     assert err_old > 2 * abs(res.scale / s_true - 1.0)

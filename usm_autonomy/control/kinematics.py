@@ -50,6 +50,7 @@ __all__ = [
     "eelume_like_geometry",
     "end_effector_jacobians",
     "end_effector_positions",
+    "euler_step",
     "euler_zyx",
     "integrate_kinematics",
     "link_frames",
@@ -465,17 +466,8 @@ def end_effector_jacobians(
     )
 
 
-def _so3_exp(w: FloatArray) -> FloatArray:
-    """Rodrigues' formula: exp(S(w))."""
-    th = math.sqrt(float(w @ w))
-    K = skew(w)
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / (th * th)) * (K @ K)
-
-
 @numba.njit(cache=True, nogil=True)
-def _euler_step(
+def euler_step(
     R: FloatArray,
     p: FloatArray,
     q: FloatArray,
@@ -539,7 +531,7 @@ def integrate_kinematics(
         if current_ned_m_s is None
         else np.asarray(current_ned_m_s, dtype=float).reshape(3)
     )
-    R_new, p_new, q_new = _euler_step(
+    R_new, p_new, q_new = euler_step(
         np.ascontiguousarray(state.R_wb, dtype=float),
         np.asarray(state.p_w, dtype=float),
         np.asarray(state.q, dtype=float),

@@ -20,7 +20,7 @@ import numpy as np
 from usm_autonomy.config.schema import VehicleFile
 from usm_autonomy.control.kinematics import (
     UsmState,
-    _euler_step,
+    euler_step,
     link_frames,
     rotation_zyx,
 )
@@ -129,7 +129,7 @@ class KinematicUsm:
         vc = self.current.step(h)
         s = self.state
         g = self.geometry
-        R, p, q = _euler_step(
+        R, p, q = euler_step(
             s.R_wb, s.p_w, s.q, self.twist, self.qdot, h, vc, self._rate, g.q_min, g.q_max
         )
         self.state = UsmState(R, p, q)
