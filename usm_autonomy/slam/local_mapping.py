@@ -29,7 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from usm_autonomy.slam.preintegration import ImuNoise, Preintegrated
 from usm_autonomy.slam.so3 import exp_so3
+from usm_autonomy.slam.vi_factors import ViWindow, vi_normal_equations
 
 __all__ = [
     "LocalMappingConfig",
@@ -37,6 +39,7 @@ __all__ = [
     "LocalMap",
     "BaJob",
     "BaResult",
+    "InertialContext",
     "local_bundle_adjustment",
     "LocalMapper",
 ]
@@ -58,6 +61,7 @@ class LocalMappingConfig:
     cull_after_kfs: int = 3
     redundancy: float = 0.9
     max_nfev: int = 6  # Levenberg-Marquardt iterations
+    cost_tolerance: float = 1e-4  # stop when an iteration lowers the cost by less (relative)
     pixel_sigma: float = 1.0
     huber_px: float = 2.0
     threaded: bool = True
@@ -66,6 +70,14 @@ class LocalMappingConfig:
     # replay reproduces the run (must be <= the odometry's min_frames_between_kf, so no
     # keyframe finds the mapper busy)
     apply_after_frames: int = 2
+    # visual-inertial window (inertial modes once gravity and scale are known)
+    inertial_factors: bool = True
+    depth_factors: bool = True
+    depth_sigma_m: float = 0.01  # per keyframe: sensor noise, lever arm and timing
+    bias_sigma_gyro_rad_s: float = 1e-3  # bias prior about the previous window's estimate
+    bias_sigma_accel_m_s2: float = 2e-2
+    max_imu_interval_s: float = 1.0  # keyframe culling keeps inertial intervals below this
+    imu_noise_scale: float = 3.0  # IMU noise densities x this in the window (model mismatch)
 
 
 @dataclass
@@ -79,6 +91,25 @@ class KeyframeObs:
     pids: I64
     uv: FloatArray  # (M, 2)
     ur: FloatArray  # (M,) right-image column, NaN without a stereo match
+    #: inertial modes: IMU samples (omega, acc, dt) since the previous keyframe of the window
+    #: (None: no inertial data), velocity estimate and depth-sensor reading (NaN: none)
+    imu: tuple[FloatArray, FloatArray, FloatArray] | None = None
+    v_w: FloatArray | None = None
+    depth_m: float = float("nan")
+
+
+@dataclass(frozen=True)
+class InertialContext:
+    """What a visual-inertial window needs besides the keyframes (from the odometry)."""
+
+    g_w: FloatArray  # gravity in the map frame
+    R_bc: FloatArray
+    p_bc: FloatArray
+    bg: FloatArray  # current bias estimates (the window's prior centre)
+    ba: FloatArray
+    depth_origin_m: float = float("nan")  # depth of map z = 0 (NaN: no depth factors)
+    noise: ImuNoise = field(default_factory=ImuNoise)
+    p_b_depth: FloatArray | None = None  # pressure port in the body frame (None: origin)
 
 
 @dataclass
@@ -88,6 +119,7 @@ class BaJob:
     kfs: list[KeyframeObs]
     points: dict[int, FloatArray]
     n_fixed: int
+    inertial: InertialContext | None = None
 
 
 @dataclass
@@ -102,6 +134,11 @@ class BaResult:
     seconds: float
     n_obs: int
     outliers: set[int] = field(default_factory=set)  # points with an observation off the gate
+    #: visual-inertial windows: velocities (by keyframe id), biases, inertial cost after
+    v_w: dict[int, FloatArray] = field(default_factory=dict)
+    bg: FloatArray | None = None
+    ba: FloatArray | None = None
+    cost_inertial: float = 0.0
 
 
 class LocalMap:
@@ -196,9 +233,10 @@ class LocalMap:
             if pids.size == 0:
                 continue
             red = sum(1 for p in pids.tolist() if len(self.point_kfs.get(p, ())) - 1 >= 3)
-            if red >= c.redundancy * pids.size:
+            if red >= c.redundancy * pids.size and self._imu_mergeable(kf_id):
                 out.append(kf_id)
         for kf_id in out:
+            self._merge_imu_into_next(kf_id)
             self.order.remove(kf_id)
             self.culled_kfs.add(kf_id)
             for k in self.covisibility.pop(kf_id, {}):
@@ -209,12 +247,41 @@ class LocalMap:
             self._forget(kf_id)
         return out
 
-    def job(self, points: dict[int, FloatArray], n_fixed: int) -> BaJob | None:
-        """Snapshot of the window for :func:`local_bundle_adjustment` (None if too small)."""
+    def _next_in_order(self, kf_id: int) -> KeyframeObs | None:
+        k = self.order.index(kf_id)
+        return self.kfs[self.order[k + 1]] if k + 1 < len(self.order) else None
+
+    def _imu_mergeable(self, kf_id: int) -> bool:
+        """Culling ``kf_id`` keeps the merged inertial interval short (ORB-SLAM3's rule)."""
+        kf, nxt = self.kfs[kf_id], self._next_in_order(kf_id)
+        if kf.imu is None or nxt is None or nxt.imu is None:
+            return True
+        return float(kf.imu[2].sum() + nxt.imu[2].sum()) <= self.cfg.max_imu_interval_s
+
+    def _merge_imu_into_next(self, kf_id: int) -> None:
+        kf, nxt = self.kfs[kf_id], self._next_in_order(kf_id)
+        if nxt is None:
+            return
+        if kf.imu is None or nxt.imu is None:
+            nxt.imu = None
+            return
+        nxt.imu = tuple(np.concatenate([a, b]) for a, b in zip(kf.imu, nxt.imu, strict=True))  # type: ignore[assignment]
+
+    def job(
+        self, points: dict[int, FloatArray], n_fixed: int,
+        inertial: InertialContext | None = None,
+    ) -> BaJob | None:
+        """Snapshot of the window for :func:`local_bundle_adjustment` (None if too small).
+
+        With ``inertial`` the job carries the IMU between the window's keyframes (a
+        visual-inertial window) when every keyframe has a velocity estimate.
+        """
         ids = self.order[-self.cfg.window :]
         if len(ids) <= n_fixed:
             return None
         kfs = [self.kfs[k] for k in ids]
+        if inertial is not None and any(kf.v_w is None for kf in kfs):
+            inertial = None
         pts = {}
         for kf in kfs:
             for pid in kf.pids.tolist():
@@ -224,7 +291,38 @@ class LocalMap:
                     pts[pid] = points[pid].copy()
                 elif pid in self.retired:
                     pts[pid] = self.retired[pid].copy()
-        return BaJob(kfs, pts, n_fixed)
+        return BaJob(kfs, pts, n_fixed, inertial)
+
+
+def vi_window(job: BaJob, cfg: LocalMappingConfig) -> ViWindow | None:
+    """Preintegrate the IMU between the job's keyframes at the current biases."""
+    ctx = job.inertial
+    if ctx is None or not cfg.inertial_factors:
+        return None
+    k = cfg.imu_noise_scale
+    n0 = ctx.noise
+    noise = ImuNoise(k * n0.gyro_noise_rad_s_rthz, k * n0.accel_noise_m_s2_rthz,
+                     k * n0.gyro_walk_rad_s2_rthz, k * n0.accel_walk_m_s3_rthz)
+    pims: list[Preintegrated | None] = []
+    for kf in job.kfs[1:]:
+        if kf.imu is None or kf.imu[2].size == 0:
+            pims.append(None)
+            continue
+        pim = Preintegrated(ctx.bg, ctx.ba, noise)
+        pim.integrate(*kf.imu)
+        pims.append(pim)
+    use_depth = cfg.depth_factors and np.isfinite(ctx.depth_origin_m)
+    if not any(p is not None for p in pims) and not use_depth:
+        return None
+    v = np.array([kf.v_w for kf in job.kfs], dtype=np.float64).reshape(-1, 3)
+    depth = np.array([kf.depth_m for kf in job.kfs], dtype=np.float64)
+    return ViWindow(
+        pims, v, ctx.bg.copy(), ctx.ba.copy(), ctx.g_w, ctx.R_bc, ctx.p_bc, depth,
+        ctx.depth_origin_m if use_depth else float("nan"),
+        p_b_depth=ctx.p_b_depth, depth_sigma_m=cfg.depth_sigma_m,
+        bias_sigma_gyro_rad_s=cfg.bias_sigma_gyro_rad_s,
+        bias_sigma_accel_m_s2=cfg.bias_sigma_accel_m_s2,
+    )  # fmt: skip
 
 
 def stereo_point_jacobian(
@@ -286,6 +384,16 @@ def _robust_cost(r: FloatArray, delta: float) -> tuple[float, FloatArray]:
     return float(cost.sum()), w
 
 
+@dataclass
+class _Inertial:
+    """Inertial state of a window during the solve: velocities and the shared biases."""
+
+    win: ViWindow
+    v: FloatArray
+    bg: FloatArray
+    ba: FloatArray
+
+
 def _levenberg_marquardt(
     R: FloatArray,
     t: FloatArray,
@@ -297,13 +405,21 @@ def _levenberg_marquardt(
     camp: tuple[float, float, float, float, float],
     nf: int,
     c: LocalMappingConfig,
-) -> tuple[FloatArray, FloatArray, FloatArray, float]:
-    """LM iterations with Huber IRLS weights and the Schur complement on the points."""
+    vi: _Inertial | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, float, _Inertial | None]:
+    """LM iterations with Huber IRLS weights and the Schur complement on the points.
+
+    With ``vi`` the reduced system also holds every keyframe's velocity and the window's
+    biases, with the IMU, bias-prior and depth factors of :mod:`..vi_factors` (they do not
+    involve the points, so the Schur complement is unchanged).
+    """
     n_pts = P.shape[0]
     n_free = R.shape[0] - nf
     delta = c.huber_px
     r, _, _ = _project_jac(R, t, P, ko, jo, obs, stereo, camp, False)
     cost = _robust_cost(r / c.pixel_sigma, delta)[0]
+    if vi is not None:
+        cost += vi_normal_equations(vi.win, R, t, vi.v, vi.bg, vi.ba, nf, False)[0]
     lam = 1e-4
     npose = 6 * n_free
     free = ko >= nf
@@ -338,13 +454,24 @@ def _levenberg_marquardt(
         HplLi = np.einsum("anj,njk->ank", Hpl2, Hll_inv)
         # einsum, not a BLAS matmul: threaded BLAS spins badly on a loaded machine
         A = HplLi.reshape(npose, -1)
-        S = Hpp + lam * np.diag(np.diag(Hpp) + 1e-6)
-        S = S - np.einsum("ai,bi->ab", A, Hpl2.reshape(npose, -1))
-        rhs = -bp.reshape(-1) + np.einsum("ai,i->a", A, bl.reshape(-1))
+        S_v = Hpp - np.einsum("ai,bi->ab", A, Hpl2.reshape(npose, -1))
+        rhs_v = -bp.reshape(-1) + np.einsum("ai,i->a", A, bl.reshape(-1))
+        if vi is not None:
+            _, Hi, bi = vi_normal_equations(vi.win, R, t, vi.v, vi.bg, vi.ba, nf, True)
+            assert Hi is not None and bi is not None
+            H_all, rhs = Hi.copy(), -bi
+            H_all[:npose, :npose] += S_v
+            rhs[:npose] += rhs_v
+            diag = np.diag(Hi).copy()
+            diag[:npose] += np.diag(Hpp)
+        else:
+            H_all, rhs, diag = S_v, rhs_v, np.diag(Hpp).copy()
+        S = H_all + lam * np.diag(diag + 1e-6)
         try:
-            dxp = np.linalg.solve(S, rhs)
+            dx = np.linalg.solve(S, rhs)
         except np.linalg.LinAlgError:
             break
+        dxp = dx[:npose]
         dl = np.einsum("njk,nk->nj", Hll_inv, -bl - np.einsum("anj,a->nj", Hpl2, dxp))
         Rn, tn = R.copy(), t.copy()
         d = dxp.reshape(n_free, 6)
@@ -355,17 +482,27 @@ def _levenberg_marquardt(
         Pn = P + dl
         rn, _, _ = _project_jac(Rn, tn, Pn, ko, jo, obs, stereo, camp, False)
         cn = _robust_cost(rn / c.pixel_sigma, delta)[0]
+        vin = None
+        if vi is not None:
+            nk = R.shape[0]
+            dv = dx[npose : npose + 3 * nk].reshape(nk, 3)
+            db = dx[npose + 3 * nk :]
+            vin = _Inertial(vi.win, vi.v + dv, vi.bg + db[:3], vi.ba + db[3:])
+            cn += vi_normal_equations(vin.win, Rn, tn, vin.v, vin.bg, vin.ba, nf, False)[0]
         if cn < cost:
-            step = float(np.abs(dxp).max(initial=0.0))
+            step = float(np.abs(dx).max(initial=0.0))
+            converged = cost - cn < c.cost_tolerance * cost
             R, t, P, cost = Rn, tn, Pn, cn
+            if vin is not None:
+                vi = vin
             lam = max(lam / 3.0, 1e-7)
-            if step < 1e-7:
+            if step < 1e-7 or converged:
                 break
         else:
             lam *= 10.0
             if lam > 1e3:
                 break
-    return R, t, P, cost
+    return R, t, P, cost, vi
 
 
 def local_bundle_adjustment(
@@ -414,10 +551,14 @@ def local_bundle_adjustment(
     n_free = nk - nf
     cost0 = cost = 0.0
     outliers: set[int] = set()
+    win = vi_window(job, c)
+    vi = None if win is None else _Inertial(win, win.v_w.copy(), win.bg0.copy(), win.ba0.copy())
     if ko.size >= 10 and n_free >= 1:
         r, _, _ = _project_jac(R, t, P, ko, jo, obs, stereo, camp, False)
         cost0 = _robust_cost(r / c.pixel_sigma, delta)[0]
-        R, t, P, _ = _levenberg_marquardt(R, t, P, ko, jo, obs, stereo, camp, nf, c)
+        if vi is not None:
+            cost0 += vi_normal_equations(win, R, t, vi.v, vi.bg, vi.ba, nf, False)[0]  # type: ignore[arg-type]
+        R, t, P, _, vi = _levenberg_marquardt(R, t, P, ko, jo, obs, stereo, camp, nf, c, vi)
         # ORB-SLAM style: drop observations beyond the chi-square gate, optimise again
         r, _, _ = _project_jac(R, t, P, ko, jo, obs, stereo, camp, False)
         e2 = np.sum(r * r, axis=1) / c.pixel_sigma**2
@@ -426,13 +567,20 @@ def local_bundle_adjustment(
         ok = ~np.isin(jo, np.unique(jo[bad]))
         ko, jo, obs, stereo = ko[ok], jo[ok], obs[ok], stereo[ok]
         if ko.size >= 10:
-            R, t, P, cost = _levenberg_marquardt(R, t, P, ko, jo, obs, stereo, camp, nf, c)
+            R, t, P, cost, vi = _levenberg_marquardt(
+                R, t, P, ko, jo, obs, stereo, camp, nf, c, vi
+            )
     res_R = {kf.kf_id: R[k].T for k, kf in enumerate(job.kfs)}
     res_p = {kf.kf_id: -R[k].T @ t[k] for k, kf in enumerate(job.kfs)}
     pts = {p: P[i] for i, p in enumerate(pid_list) if p not in outliers}
-    return BaResult(
+    res = BaResult(
         res_R, res_p, pts, cost0, cost, time.perf_counter() - t_start, int(ko.size), outliers
     )
+    if vi is not None and ko.size >= 10 and n_free >= 1:
+        res.v_w = {kf.kf_id: vi.v[k].copy() for k, kf in enumerate(job.kfs)}
+        res.bg, res.ba = vi.bg.copy(), vi.ba.copy()
+        res.cost_inertial = vi_normal_equations(vi.win, R, t, vi.v, vi.bg, vi.ba, nf, False)[0]
+    return res
 
 
 @dataclass

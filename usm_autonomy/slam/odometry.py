@@ -54,6 +54,7 @@ from usm_autonomy.slam.inertial_init import (
 )
 from usm_autonomy.slam.local_mapping import (
     BaResult,
+    InertialContext,
     KeyframeObs,
     LocalMap,
     LocalMapper,
@@ -111,6 +112,15 @@ class OdometryConfig:
     orb_on_keyframes: bool = True
     keyframes_kept: int = 50
     gravity_m_s2: float = 9.81
+    # the STIM300's 16 Hz 2nd-order filter delays the signal by ~14 ms; with the sample-hold
+    # preintegration (a sample stands for the next 8 ms) a sample's value is the true one of
+    # 18 ms before its stamp (simulator: the residual at the truth is smallest at 18 ms).
+    # Hardware: calibrate (Kalibr's time offset)
+    imu_time_offset_s: float = 0.018
+    gravity_init_samples: int = 25  # accelerometer samples (at rest) that align the map's z
+    # pressure port in the body frame (the depth factors of the visual-inertial window)
+    depth_sensor_p_b: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    depth_window_s: float = 0.03  # depth readings within this of a keyframe are averaged
     min_parallax_deg: float = 1.0  # temporal triangulation / two-view initialisation
     init_min_shift_px: float = 20.0  # mono: median feature motion before two-view init
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
@@ -242,6 +252,12 @@ class StereoOdometry:
         self._kf_points = 0
         self._v_m = np.zeros(3)
         self._bg = np.zeros(3)
+        self._ba = np.zeros(3)
+        self._gravity_aligned = False
+        self._depth: deque[tuple[int, float]] = deque(maxlen=1000)
+        #: depth-sensor reading at the map's z = 0 (NaN until the map's gravity-aligned frame
+        #: is anchored: the first keyframe, or the mono-inertial initialisation)
+        self._depth_origin_m = float("nan")
         #: first keyframe observation (R_wc, p_wc, uv) of features not yet in the map
         self._first_obs: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
         # mono two-view initialisation: reference frame (t, ids, uv, R_wc, p_wc, image, frames)
@@ -276,8 +292,16 @@ class StereoOdometry:
         )
 
     # ---- inputs -------------------------------------------------------------------------
+    @property
+    def imu_time_offset_ns(self) -> int:
+        """Subtracted from IMU stamps: feed samples up to ``frame t_ns + this`` before a frame."""
+        return int(round(self.cfg.imu_time_offset_s * 1e9))
+
     def add_imu(self, t_ns: int, omega_rad_s: npt.ArrayLike, acc_m_s2: npt.ArrayLike) -> None:
-        """Queue one IMU sample (out-of-order or duplicated stamps are dropped)."""
+        """Queue one IMU sample (out-of-order or duplicated stamps are dropped).
+
+        The stamp is moved back by ``imu_time_offset_s`` (the IMU filter's delay)."""
+        t_ns = int(t_ns) - self.imu_time_offset_ns
         if self._imu and t_ns <= self._imu[-1][0]:
             return
         w = np.asarray(omega_rad_s, dtype=np.float64).reshape(3)
@@ -287,11 +311,65 @@ class StereoOdometry:
             if self.mono and self.inertial and not self.scale_known:
                 self._imu_hist.append((int(t_ns), w, a))
 
+    def add_depth(self, t_ns: int, depth_m: float) -> None:
+        """Queue one pressure-sensor depth (positive down; out-of-order stamps dropped)."""
+        if (self._depth and t_ns <= self._depth[-1][0]) or not np.isfinite(depth_m):
+            return
+        self._depth.append((int(t_ns), float(depth_m)))
+
+    def _depth_at(self, t_ns: int) -> float:
+        """Mean depth reading within ``depth_window_s`` of ``t_ns`` (NaN when there is none)."""
+        w = int(self.cfg.depth_window_s * 1e9)
+        d = [x[1] for x in self._depth if abs(x[0] - t_ns) <= w]
+        return float(np.mean(d)) if d else float("nan")
+
+    def _depth_sensor_z(self, R_wc: FloatArray, p_wc: FloatArray) -> float:
+        R_wb = R_wc @ self.cam.R_bc.T
+        p_wb = p_wc - R_wb @ self.cam.p_bc
+        return float((p_wb + R_wb @ np.asarray(self.cfg.depth_sensor_p_b))[2])
+
+    def _anchor_depth(self, kf: KeyframeObs) -> None:
+        """Fix the depth origin so that this keyframe's sensor z matches its reading."""
+        if np.isfinite(kf.depth_m):
+            self._depth_origin_m = kf.depth_m - self._depth_sensor_z(kf.R_wc, kf.p_wc)
+
+    @property
+    def _vi_ready(self) -> bool:
+        """The visual-inertial window applies: inertial mode, metric and gravity-aligned."""
+        return (
+            self.inertial and self.scale_known and self.cfg.local_mapping.enabled
+            and self.cfg.local_mapping.inertial_factors
+        )
+
+    def _kf_inertial(self, t_ns: int, R_wc: FloatArray, p_wc: FloatArray) -> tuple[
+        tuple[FloatArray, FloatArray, FloatArray] | None, FloatArray | None
+    ]:
+        """IMU samples since the previous keyframe of the local map and a velocity guess."""
+        if not self._vi_ready:
+            return None, None
+        prev = self.local_map.kfs[self.local_map.order[-1]] if self.local_map.order else None
+        if prev is None:
+            return None, self._v_m.copy()
+        w, a, dt = self._imu_between(prev.t_ns, t_ns)
+        imu = (w, a, dt) if dt.size and dt.sum() > 0.9 * (t_ns - prev.t_ns) * 1e-9 else None
+        if imu is None or prev.v_w is None:
+            return imu, self._v_m.copy()
+        pim = Preintegrated(self._bg, self._ba)
+        pim.integrate(*imu)
+        R_wb_i = prev.R_wc @ self.cam.R_bc.T
+        g = np.array([0.0, 0.0, self.cfg.gravity_m_s2])
+        return imu, prev.v_w + g * pim.dt_s + R_wb_i @ pim.dv
+
     @staticmethod
     def _samples_between(
         buf: deque[tuple[int, FloatArray, FloatArray]], t0: int, t1: int
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Samples held over ``[t0, t1)``: each sample holds until the next one, so the one
+        before ``t0`` covers the start of the interval (clipped to ``t0``)."""
         s = [x for x in buf if t0 <= x[0] < t1]
+        before = [x for x in buf if x[0] < t0]
+        if before and t0 - before[-1][0] < 50_000_000:  # not across an IMU gap
+            s.insert(0, (t0, before[-1][1], before[-1][2]))
         if not s:
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
         ts = np.array([x[0] for x in s] + [t1], dtype=np.int64)
@@ -377,12 +455,15 @@ class StereoOdometry:
         self.keyframes.append(Keyframe(t_ns, self.n_keyframes, T, pids))
         if self.cfg.local_mapping.enabled:
             disp = np.full(f_ids.size, np.nan) if disparity_px is None else disparity_px
-            self.local_map.add_keyframe(
-                KeyframeObs(
-                    self.n_keyframes, t_ns, T[:3, :3].copy(), T[:3, 3].copy(), pids,
-                    uv[in_map].copy(), uv[in_map, 0] - disp[in_map],
-                )
+            imu, v_w = self._kf_inertial(t_ns, T[:3, :3], T[:3, 3])
+            kf_obs = KeyframeObs(
+                self.n_keyframes, t_ns, T[:3, :3].copy(), T[:3, 3].copy(), pids,
+                uv[in_map].copy(), uv[in_map, 0] - disp[in_map], imu, v_w,
+                self._depth_at(t_ns) if self.inertial else float("nan"),
             )  # fmt: skip
+            self.local_map.add_keyframe(kf_obs)
+            if self._vi_ready and not np.isfinite(self._depth_origin_m):
+                self._anchor_depth(kf_obs)
         if self.cfg.orb_on_keyframes and f_ids.size:
             idx, desc = orb_descriptors(left, uv)
             self.keyframe_orb.append((self.n_keyframes, f_ids[idx], desc))
@@ -401,8 +482,17 @@ class StereoOdometry:
             self.frontend.drop(np.asarray(bad, dtype=np.int64))
             lm.forget_points(bad)
         lm.cull_keyframes()
-        n_fixed = self.cfg.local_mapping.n_fixed + (1 if self.mono else 0)
-        job = lm.job(self._map, n_fixed)
+        n_fixed = self.cfg.local_mapping.n_fixed
+        ctx = None
+        if self._vi_ready:
+            ctx = InertialContext(
+                np.array([0.0, 0.0, self.cfg.gravity_m_s2]), self.cam.R_bc, self.cam.p_bc,
+                self._bg.copy(), self._ba.copy(), self._depth_origin_m,
+                p_b_depth=np.asarray(self.cfg.depth_sensor_p_b, dtype=np.float64),
+            )  # fmt: skip
+        job = lm.job(self._map, n_fixed, ctx)
+        if job is not None and job.inertial is None and self.mono:
+            job = lm.job(self._map, n_fixed + 1)  # vision alone: fix the scale gauge too
         if job is not None and self.mapper.submit(job):
             self._job_epoch = self._epoch
             self._ba_due = self._n_frames + self.cfg.local_mapping.apply_after_frames
@@ -433,6 +523,10 @@ class StereoOdometry:
             kf = self.local_map.kfs.get(kf_id)
             if kf is not None:
                 kf.R_wc, kf.p_wc = R, res.p_wc[kf_id]
+                if kf_id in res.v_w:
+                    kf.v_w = res.v_w[kf_id]
+        if res.bg is not None and res.ba is not None:
+            self._bg, self._ba = res.bg.copy(), res.ba.copy()
         for n, kf in enumerate(self.keyframes):
             if kf.kf_id in res.R_wc:
                 T = kf.T_map_cam.copy()
@@ -444,6 +538,7 @@ class StereoOdometry:
         self.mapper.poll()
         self._ba_due = None
         self.local_map = LocalMap(self.cfg.local_mapping)
+        self._depth_origin_m = float("nan")  # re-anchored on the new map's first keyframe
         self._epoch += 1
 
     def _result(self, t_ns: int, n_in: int, kf: bool) -> FrameResult:
@@ -600,9 +695,23 @@ class StereoOdometry:
         self.inertial_result = res
         self.scale_known = True
         self._epoch += 1
-        for kf_obs in self.local_map.kfs.values():
-            kf_obs.R_wc = R_al @ kf_obs.R_wc
-            kf_obs.p_wc = scaled(kf_obs.p_wc)
+        v_at = {int(k[0]): R_al @ v for k, v in zip(kfs, res.v_w, strict=True)}
+        prev_t: int | None = None
+        for kf_id in self.local_map.order:
+            kf_obs = self.local_map.kfs[kf_id]
+            if kf_id >= self._scale_from_kf:
+                kf_obs.R_wc = R_al @ kf_obs.R_wc
+                kf_obs.p_wc = scaled(kf_obs.p_wc)
+            # the window's inertial state from the initialisation: velocities and the IMU
+            # between the keyframes it used
+            kf_obs.v_w = v_at.get(kf_obs.t_ns)
+            if prev_t is not None and kf_obs.v_w is not None:
+                w, a, dt = self._samples_between(self._imu_hist, prev_t, kf_obs.t_ns)
+                ok = dt.size and dt.sum() > 0.9 * (kf_obs.t_ns - prev_t) * 1e-9
+                kf_obs.imu = (w, a, dt) if ok else None
+            prev_t = kf_obs.t_ns
+        if self.local_map.order:
+            self._anchor_depth(self.local_map.kfs[self.local_map.order[-1]])
         self._vi_kfs.clear()
         self._imu_hist.clear()
         since = 0.0 if self._map_t_ns is None else (t_ns - self._map_t_ns) * 1e-9
@@ -637,12 +746,18 @@ class StereoOdometry:
                 pim = Preintegrated(bg0=self._bg)
                 pim.integrate(w, a, dt)
                 dR_c = self.cam.R_bc.T @ pim.dR @ self.cam.R_bc
-        if self._last_t_ns is None and inertial:
+        if inertial and not self._gravity_aligned:
+            # the map's z axis is gravity (down), from the accelerometer at rest (the pool
+            # sequences, like EuRoC's, start still); the map waits for enough samples
             _, a, _ = self._imu_between(t_ns - 500_000_000, t_ns + 1)
-            if a.shape[0] >= 5:
-                R_mb = _gravity_aligned_rotation(a.mean(axis=0))
-                self._R_wc = R_mb @ self.cam.R_bc
-                self._p_wc = R_mb @ self.cam.p_bc
+            if a.shape[0] < self.cfg.gravity_init_samples:
+                self.reason = (f"waiting for IMU: {a.shape[0]} of "
+                               f"{self.cfg.gravity_init_samples} samples to align gravity")
+                return self._result(t_ns, 0, False)
+            R_mb = _gravity_aligned_rotation(a.mean(axis=0))
+            self._R_wc = R_mb @ self.cam.R_bc
+            self._p_wc = R_mb @ self.cam.p_bc
+            self._gravity_aligned = True
         R_pred = _orthonormalise(self._R_wc @ dR_c)
         p_pred = self._p_wc + self._R_wc @ self._vel_p
         predicted = None
@@ -659,7 +774,7 @@ class StereoOdometry:
                         self.cam.fy * pc[1] / pc[2] + self.cam.cy,
                     )
         f = self.frontend.process(t_ns, left, right, predicted)
-        while self._imu and self._imu[0][0] < t_ns - 1_000_000_000:
+        while self._imu and self._imu[0][0] < t_ns - 2_000_000_000:
             self._imu.popleft()
         prev_R, prev_p = self._R_wc.copy(), self._p_wc.copy()
         dt_s = 0.0 if self._last_t_ns is None else (t_ns - self._last_t_ns) * 1e-9

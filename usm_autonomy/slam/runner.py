@@ -140,6 +140,15 @@ def euroc_stereo_camera(mav: Path) -> tuple[StereoCamera, StereoRectifier]:
     return cam, rect
 
 
+def read_depth(mav: Path) -> tuple[npt.NDArray[np.int64], FloatArray]:
+    """``depth0/data.csv`` (``#timestamp [ns],depth [m],...``); empty when there is none."""
+    path = mav / "depth0" / "data.csv"
+    if not path.is_file():
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    t, rows = read_csv_ns(path, 2)
+    return t, np.array([float(r[0]) for r in rows], dtype=np.float64)
+
+
 def _mav(root: Path) -> Path:
     for cand in (root / "mav0", root):
         if (cand / "cam0" / "data.csv").is_file():
@@ -178,6 +187,7 @@ def run_euroc(
             raise RunnerError(f"{mav}: {mode} needs imu0/data.csv")
         imu_t, imu_rows = read_csv_ns(mav / "imu0" / "data.csv", 7)
         imu = np.array([[float(v) for v in r[:6]] for r in imu_rows]).reshape(-1, 6)
+    depth_t, depth = read_depth(mav) if mode.endswith("_inertial") else (imu_t[:0], np.zeros(0))
     odo = StereoOdometry(
         cam,
         OdometryConfig(
@@ -186,7 +196,7 @@ def run_euroc(
             local_mapping=LocalMappingConfig(enabled=local_ba, threaded=threaded_ba),
         ),
     )
-    k_imu = 0
+    k_imu = k_depth = 0
     times: list[float] = []
     poses: list[tuple[float, FloatArray, FloatArray]] = []
     lost = 0
@@ -200,9 +210,12 @@ def run_euroc(
         right = (
             cv2.imread(str(mav / "cam1" / "data" / rname), cv2.IMREAD_GRAYSCALE) if rname else None
         )
-        while k_imu < len(imu_t) and imu_t[k_imu] <= t_ns:
+        while k_imu < len(imu_t) and imu_t[k_imu] <= t_ns + odo.imu_time_offset_ns:
             odo.add_imu(int(imu_t[k_imu]), imu[k_imu, :3], imu[k_imu, 3:])
             k_imu += 1
+        while k_depth < len(depth_t) and depth_t[k_depth] <= t_ns:
+            odo.add_depth(int(depth_t[k_depth]), float(depth[k_depth]))
+            k_depth += 1
         t0 = time.perf_counter()
         if right is not None:
             left, right = rect.rectify(left, right)

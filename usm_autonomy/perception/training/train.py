@@ -28,7 +28,7 @@ from usm_autonomy.perception.training.data import Sample, degrade, drawn_sample,
 from usm_autonomy.perception.training.model import STRIDES, PipeNet
 
 __all__ = ["assign_targets", "detection_loss", "prepare", "random_crop", "to_batch", "train",
-           "export_onnx", "main"]
+           "export_onnx", "init_from_onnx", "freeze_batchnorm", "main"]
 
 INPUT_HW = (256, 320)
 CROP_HW = (128, 160)
@@ -182,16 +182,80 @@ def _scan(roots: list[str], seen: set[Path]) -> list[Sample]:
     return new
 
 
+def init_from_onnx(model: PipeNet, path: str | Path) -> PipeNet:
+    """Load an exported PipeNet's weights (BatchNorm folded into the convolutions) into ``model``.
+
+    The exporter folds each BatchNorm into the preceding convolution, so every conv gets the
+    folded weight and bias and its BatchNorm becomes the identity (mean 0, variance 1, scale
+    sqrt(1 + eps), shift = folded bias). Convolutions are paired with the graph's Conv nodes
+    in execution order (a shared head appears once per level in both). Train such a model
+    with :func:`freeze_batchnorm`: batch statistics would undo the folding.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    graph = onnx.load(str(path)).graph
+    inits = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    consts = {n.output[0]: numpy_helper.to_array(n.attribute[0].t) for n in graph.node
+              if n.op_type == "Constant" and n.attribute and n.attribute[0].type == 4}
+    inits.update(consts)
+    for n in graph.node:  # a shared head's weights reach its later uses through Identity
+        if n.op_type == "Identity" and n.input[0] in inits:
+            inits[n.output[0]] = inits[n.input[0]]
+    conv_nodes = [n for n in graph.node if n.op_type == "Conv"]
+    order: list[nn.Conv2d] = []
+    hooks = [m.register_forward_pre_hook(lambda mod, _x: order.append(mod))
+             for m in model.modules() if isinstance(m, nn.Conv2d)]
+    model.eval()
+    with torch.no_grad():
+        model(torch.zeros(1, 3, *INPUT_HW))
+    for h in hooks:
+        h.remove()
+    if len(order) != len(conv_nodes):
+        raise ValueError(f"{path}: {len(conv_nodes)} Conv nodes, the model runs {len(order)}")
+    bn_after = {}
+    mods = list(model.modules())
+    for m in mods:
+        if isinstance(m, nn.Sequential) and len(m) == 3 and isinstance(m[1], nn.BatchNorm2d):
+            bn_after[id(m[0])] = m[1]
+    with torch.no_grad():
+        for conv, node in zip(order, conv_nodes, strict=True):
+            w = torch.from_numpy(inits[node.input[1]].copy())
+            b = torch.from_numpy(inits[node.input[2]].copy()) if len(node.input) > 2 else None
+            if w.shape != conv.weight.shape:
+                raise ValueError(f"{path}: {node.name} weight {tuple(w.shape)} != "
+                                 f"{tuple(conv.weight.shape)}")
+            conv.weight.copy_(w)
+            bn = bn_after.get(id(conv))
+            if bn is not None:
+                bn.running_mean.zero_()
+                bn.running_var.fill_(1.0)
+                bn.weight.fill_(math.sqrt(1.0 + bn.eps))
+                bn.bias.copy_(b if b is not None else torch.zeros_like(bn.bias))
+            elif b is not None and conv.bias is not None:
+                conv.bias.copy_(b)
+    return model
+
+
+def freeze_batchnorm(model: nn.Module) -> None:
+    """Put every BatchNorm in eval mode (running statistics fixed; scale and shift still learn)."""
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.eval()
+
+
 def train(samples: list[Sample], minutes: float, seed: int = 0, batch: int = 16,
           lr: float = 3e-3, drawn_fraction: float = 0.05, log: bool = True,
           sim_roots: list[str] | None = None, checkpoint: str | Path | None = None,
-          checkpoint_every_s: float = 300.0, full_every: int = 4) -> PipeNet:
+          checkpoint_every_s: float = 300.0, full_every: int = 4,
+          init_onnx: str | Path | None = None) -> PipeNet:
     """Train PipeNet for a wall-clock budget (AdamW, linear warm-up, cosine learning rate).
 
     ``sim_roots`` are rescanned every 50 steps for newly completed scene folders (so that
     training can start while the generator is still rendering); one step in ``full_every``
     uses whole frames, the others random ``CROP_HW`` windows; ``checkpoint`` is written
-    every ``checkpoint_every_s`` seconds and resumed from when it exists.
+    every ``checkpoint_every_s`` seconds and resumed from when it exists. ``init_onnx``
+    warm-starts from an exported model (:func:`init_from_onnx`) with frozen BatchNorm.
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -201,6 +265,8 @@ def train(samples: list[Sample], minutes: float, seed: int = 0, batch: int = 16,
         grids[hw] = (c_np, s_np, torch.from_numpy(c_np).float()[None],
                      torch.from_numpy(s_np).float()[None])
     model = PipeNet(len(CLASS_NAMES))
+    if init_onnx is not None:
+        init_from_onnx(model, init_onnx)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=5e-4)
     pool = prepare(samples)
     seen: set[Path] = set()
@@ -217,6 +283,8 @@ def train(samples: list[Sample], minutes: float, seed: int = 0, batch: int = 16,
     t_ck = time.monotonic()
     budget = minutes * 60.0
     model.train()
+    if init_onnx is not None:
+        freeze_batchnorm(model)
     while (elapsed := time.monotonic() - t0) < budget:
         if sim_roots and step % 50 == 0:
             added = _scan(sim_roots, seen)
@@ -281,12 +349,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="simgen output folder, rescanned for new scenes (repeatable)")
     ap.add_argument("--checkpoint", default=None, help="checkpoint file (resumed if present)")
     ap.add_argument("--drawn-fraction", type=float, default=0.05)
+    ap.add_argument("--init-onnx", default=None,
+                    help="warm-start from an exported model (BatchNorm frozen)")
+    ap.add_argument("--lr", type=float, default=3e-3)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     samples = [s for root in args.sim for s in load_yolo_export(root, args.sim_rgb)]
     print(f"{len(samples)} simulator samples", flush=True)
     model = train(samples, args.minutes, args.seed, drawn_fraction=args.drawn_fraction,
-                  sim_roots=args.gen, checkpoint=args.checkpoint)
+                  sim_roots=args.gen, checkpoint=args.checkpoint, lr=args.lr,
+                  init_onnx=args.init_onnx)
     meta = {"usm_train": json.dumps({"seed": args.seed, "minutes": args.minutes,
                                      "sim_samples": len(samples), "sim_roots": args.sim,
                                      "gen_roots": args.gen})}

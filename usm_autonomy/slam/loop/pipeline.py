@@ -153,7 +153,7 @@ def run_with_loop(
         if dark is not None and dark[0] <= (t_ns - t0_ns) * 1e-9 < dark[1]:
             left = np.zeros_like(left)
             right = None if right is None else np.zeros_like(right)
-        while k_imu < len(seq.imu_t) and seq.imu_t[k_imu] <= t_ns:
+        while k_imu < len(seq.imu_t) and seq.imu_t[k_imu] <= t_ns + odo.imu_time_offset_ns:
             odo.add_imu(int(seq.imu_t[k_imu]), seq.imu[k_imu, :3], seq.imu[k_imu, 3:])
             k_imu += 1
         t_start = time.perf_counter()
@@ -253,7 +253,7 @@ def run_localisation(
         left, right = seq.images(k)
         if left is None:
             continue
-        while k_imu < len(seq.imu_t) and seq.imu_t[k_imu] <= t_ns:
+        while k_imu < len(seq.imu_t) and seq.imu_t[k_imu] <= t_ns + odo.imu_time_offset_ns:
             odo.add_imu(int(seq.imu_t[k_imu]), seq.imu[k_imu, :3], seq.imu[k_imu, 3:])
             k_imu += 1
         t0 = time.perf_counter()

@@ -1,0 +1,192 @@
+"""Inertial and depth factors of the sliding-window bundle adjustment (thesis figure 8.2).
+
+The visual-inertial window of :func:`usm_autonomy.slam.local_mapping.local_bundle_adjustment`
+keeps, besides the camera poses ``T_cw`` of its keyframes and the points, one velocity ``v_w``
+per keyframe and one gyro/accelerometer bias pair shared by the window (the biases drift by
+about 1e-6 rad/s and 3e-5 m/s^2 per second on a STIM300: constant over a window of seconds).
+Three factor types join the reprojection terms of eq. (7.1):
+
+- **preintegrated IMU** between consecutive window keyframes (Forster et al. 2017, eq. 45;
+  :mod:`usm_autonomy.slam.preintegration`), information = inverse preintegration covariance;
+- **bias prior**: the window's biases about the previous window's estimate (a soft random
+  walk across windows, sigma per parameter);
+- **depth**: the map frame of the inertial modes is gravity-aligned with z down, so the
+  pressure sensor's depth (eq. (4.5) and the calibration of section 4.3.3) measures the map
+  z of the sensor up to a constant, fixed when the map starts: ``z_w(sensor) = D - D_0``.
+
+The camera pose is perturbed as in the visual terms (``R_cw <- Exp(a) R_cw``,
+``t_cw <- Exp(a) t_cw + d``) and mapped to the body state's tangent ``[dphi, dp]``
+(``R_wb <- R_wb Exp(dphi)``, ``p_wb <- p_wb + dp``) by :func:`camera_to_body_jacobian`.
+Everything here is pure NumPy on arrays; no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from usm_autonomy.slam.preintegration import (
+    NavState,
+    Preintegrated,
+    preintegration_jacobians,
+    preintegration_residual,
+)
+from usm_autonomy.slam.so3 import hat
+
+__all__ = [
+    "ViWindow",
+    "body_state",
+    "camera_to_body_jacobian",
+    "vi_normal_equations",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass
+class ViWindow:
+    """The inertial part of one window job (keyframes oldest first, ``nk`` of them).
+
+    ``pims[k]`` integrates the IMU from keyframe k to k + 1 at the biases ``bg0``/``ba0``
+    (None where the IMU had a gap); ``depth_m[k]`` is the sensor depth at keyframe k (NaN
+    when there is none) and ``depth_origin_m`` the depth of the map's z = 0.
+    """
+
+    pims: list[Preintegrated | None]
+    v_w: FloatArray  # (nk, 3) initial velocities
+    bg0: FloatArray  # prior centre of the window's biases
+    ba0: FloatArray
+    g_w: FloatArray  # gravity in the map frame (z down: [0, 0, +g])
+    R_bc: FloatArray  # camera-to-body rotation and camera position in the body frame
+    p_bc: FloatArray
+    depth_m: FloatArray  # (nk,)
+    depth_origin_m: float = float("nan")
+    p_b_depth: FloatArray | None = None  # pressure port in the body frame (None: the origin)
+    depth_sigma_m: float = 0.01
+    bias_sigma_gyro_rad_s: float = 1e-3
+    bias_sigma_accel_m_s2: float = 2e-2
+
+    def __post_init__(self) -> None:
+        self.info = [None if p is None else _information(p) for p in self.pims]
+
+
+def _information(pim: Preintegrated) -> FloatArray:
+    """Inverse of the 9x9 preintegration covariance, regularised for very short intervals."""
+    cov = pim.covariance_rvp()
+    cov = cov + np.eye(9) * (1e-12 + 1e-9 * float(np.trace(cov)))
+    info = np.linalg.inv(cov)
+    return np.asarray(0.5 * (info + info.T), dtype=np.float64)
+
+
+def body_state(
+    R_cw: FloatArray, t_cw: FloatArray, R_bc: FloatArray, p_bc: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """``(R_wb, p_wb)`` from a camera pose ``T_cw`` and the extrinsic ``T_bc``."""
+    R_wc = R_cw.T
+    R_wb = R_wc @ R_bc.T
+    p_wb = -R_wc @ t_cw - R_wb @ p_bc
+    return R_wb, p_wb
+
+
+def camera_to_body_jacobian(R_cw: FloatArray, R_bc: FloatArray, p_bc: FloatArray) -> FloatArray:
+    """d[dphi, dp] / d[a, d] (6x6): body tangent per camera-pose perturbation (first order).
+
+    ``R_wb' = R_wb Exp(-R_bc a)`` and ``p_wb' = p_wb + R_wc [p_cb]x a - R_wc d`` with
+    ``p_cb = -R_bc^T p_bc`` the body origin in the camera frame.
+    """
+    R_wc = R_cw.T
+    p_cb = -R_bc.T @ p_bc
+    M = np.zeros((6, 6))
+    M[0:3, 0:3] = -R_bc
+    M[3:6, 0:3] = R_wc @ hat(p_cb)
+    M[3:6, 3:6] = -R_wc
+    return M
+
+
+def vi_normal_equations(
+    win: ViWindow,
+    R_cw: FloatArray,
+    t_cw: FloatArray,
+    v_w: FloatArray,
+    bg: FloatArray,
+    ba: FloatArray,
+    n_fixed: int,
+    want_system: bool = True,
+) -> tuple[float, FloatArray | None, FloatArray | None]:
+    """Cost ``0.5 sum r^T Lambda r`` of the IMU, bias-prior and depth factors, and their
+    Gauss-Newton system ``(H, b)`` over ``[poses of the free keyframes (6 each), velocities
+    of all keyframes (3 each), bg, ba]`` (``b = J^T Lambda r``)."""
+    nk = R_cw.shape[0]
+    n_free = nk - n_fixed
+    o_v = 6 * n_free
+    o_b = o_v + 3 * nk
+    D = o_b + 6
+    H = np.zeros((D, D)) if want_system else None
+    b = np.zeros(D) if want_system else None
+    cost = 0.0
+    states = []
+    Ms = []
+    for k in range(nk):
+        R_wb, p_wb = body_state(R_cw[k], t_cw[k], win.R_bc, win.p_bc)
+        states.append(NavState(R_wb, p_wb, v_w[k], bg, ba))
+        Ms.append(camera_to_body_jacobian(R_cw[k], win.R_bc, win.p_bc) if want_system else None)
+
+    for i in range(nk - 1):
+        pim, info = win.pims[i], win.info[i]
+        if pim is None or info is None:
+            continue
+        si, sj = states[i], states[i + 1]
+        r = preintegration_residual(pim, si, sj, win.g_w)
+        cost += 0.5 * float(r @ info @ r)
+        if H is None or b is None:
+            continue
+        Ji, Jj = preintegration_jacobians(pim, si, sj, win.g_w)
+        rows = np.zeros((9, D))
+        for k, J in ((i, Ji), (i + 1, Jj)):
+            if k >= n_fixed:
+                c0 = 6 * (k - n_fixed)
+                M = Ms[k]
+                assert M is not None
+                rows[:, c0 : c0 + 6] += J[:, 0:6] @ M
+            rows[:, o_v + 3 * k : o_v + 3 * k + 3] += J[:, 6:9]
+            rows[:, o_b : o_b + 6] += J[:, 9:15]
+        JtL = rows.T @ info
+        H += JtL @ rows
+        b += JtL @ r
+    if H is not None:  # a velocity without IMU factors (gap) stays put: a negligible prior
+        iv = np.arange(o_v, o_b)
+        H[iv, iv] += 1e-6
+    # bias prior (soft random walk from the previous window)
+    sig = np.array([win.bias_sigma_gyro_rad_s] * 3 + [win.bias_sigma_accel_m_s2] * 3)
+    rb = np.concatenate([bg - win.bg0, ba - win.ba0]) / sig
+    cost += 0.5 * float(rb @ rb)
+    if H is not None and b is not None:
+        idx = np.arange(o_b, o_b + 6)
+        H[idx, idx] += 1.0 / sig**2
+        b[o_b : o_b + 6] += rb / sig
+    # depth factors
+    if np.isfinite(win.depth_origin_m):
+        p_bd = np.zeros(3) if win.p_b_depth is None else win.p_b_depth
+        w_d = 1.0 / win.depth_sigma_m**2
+        for k in range(nk):
+            d = float(win.depth_m[k])
+            if not np.isfinite(d):
+                continue
+            s = states[k]
+            r_d = float((s.p_w + s.R_wb @ p_bd)[2] - (d - win.depth_origin_m))
+            cost += 0.5 * w_d * r_d * r_d
+            if H is None or b is None or k < n_fixed:
+                continue
+            j_nav = np.zeros(6)
+            j_nav[0:3] = -(s.R_wb @ hat(p_bd))[2]
+            j_nav[5] = 1.0
+            M = Ms[k]
+            assert M is not None
+            row = np.zeros(D)
+            c0 = 6 * (k - n_fixed)
+            row[c0 : c0 + 6] = j_nav @ M
+            H += w_d * np.outer(row, row)
+            b += w_d * r_d * row
+    return cost, H, b
