@@ -226,3 +226,41 @@ def test_mono_inertial_initialises_a_map_restarted_after_a_loss_on_its_own_keyfr
     g = Trajectory(*(np.array([r[j] for r in gt]) for j in range(3)))
     _, al = align_trajectory(e, g, "sim3")
     assert al.scale == pytest.approx(1.0, rel=0.15)
+
+
+@pytest.mark.slow
+def test_stereo_inertial_window_estimates_velocities_and_uses_depth() -> None:
+    """Stereo-inertial with an ideal IMU (no filter delay) and a depth sensor: the window's
+    keyframe velocities follow the truth, the map's z = 0 is anchored to the depth readings,
+    and every keyframe's depth residual is at the sensor's noise level."""
+    cfg = OdometryConfig(mode="stereo_inertial", imu_time_offset_s=0.0)
+    odo = StereoOdometry(CAM, cfg)
+    rng = np.random.default_rng(0)
+    g_dir = G_W / np.linalg.norm(G_W)
+    depth0 = 12.0  # depth of the scene frame's origin
+    t_last = None
+    for t_ns, _, _, left, right in _sequence(80):
+        t = (t_ns - T0_NS) * 1e-9
+        ts, w, a = _imu_window(t - 0.5 if t_last is None else t_last, t)
+        for tk, wk, ak in zip(ts, w, a, strict=True):
+            tk_ns = T0_NS + int(round(tk * 1e9))
+            odo.add_imu(tk_ns, wk, ak)
+            odo.add_depth(tk_ns, depth0 + float(_pose(tk)[1] @ g_dir) + rng.normal(0, 0.003))
+        t_last = t
+        odo.process(t_ns, left, right)
+    odo.mapper.join()
+    assert odo.status is SlamStatus.TRACKING
+    kfs = [odo.local_map.kfs[k] for k in odo.local_map.order]
+    assert len(kfs) >= 4 and all(kf.v_w is not None for kf in kfs)
+    # truth: the first camera's frame rotated so that gravity is +z (the map's convention)
+    R_m0 = odo.keyframes[0].T_map_cam[:3, :3] @ _pose((odo.keyframes[0].t_ns - T0_NS) * 1e-9)[0].T
+    errs = []
+    for kf in kfs[:-1]:  # the newest keyframe's velocity is still the prediction
+        t = (kf.t_ns - T0_NS) * 1e-9
+        v_true = (_pose(t + 1e-3)[1] - _pose(t - 1e-3)[1]) / 2e-3
+        errs.append(np.linalg.norm(kf.v_w - R_m0 @ v_true))
+    assert max(errs) < 0.03, errs
+    assert np.isfinite(odo._depth_origin_m)
+    for kf in kfs:
+        z = odo._depth_sensor_z(kf.R_wc, kf.p_wc)
+        assert abs(z - (kf.depth_m - odo._depth_origin_m)) < 0.02

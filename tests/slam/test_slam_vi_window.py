@@ -19,7 +19,12 @@ from usm_autonomy.slam.local_mapping import (
 )
 from usm_autonomy.slam.preintegration import Preintegrated
 from usm_autonomy.slam.so3 import exp_so3
-from usm_autonomy.slam.vi_factors import ViWindow, body_state, vi_normal_equations
+from usm_autonomy.slam.vi_factors import (
+    ViWindow,
+    body_state,
+    vi_normal_equations,
+    vi_normal_equations_fast,
+)
 
 G_W = np.array([0.0, 0.0, 9.81])  # map z down
 R_BC = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # camera z = body x
@@ -202,3 +207,24 @@ def test_depth_factor_recovers_the_scale_of_a_descending_monocular_window() -> N
         kf.imu = None
     res = local_bundle_adjustment(BaJob(kfs, dict(points), 1, ctx), *CAM, no_depth)
     assert res.bg is None  # nothing inertial left: a plain visual window
+
+
+def test_numba_kernel_matches_the_reference_factors() -> None:
+    states, imu, bg, ba = _trajectory(seed=5)
+    win = _window(states, imu, bg, ba)
+    win.p_b_depth = np.array([0.2, -0.1, 0.05])
+    win.pims[2] = None  # an IMU gap
+    win.info[2] = None
+    win._packed = None
+    cams = _cams(states)
+    rng = np.random.default_rng(9)
+    R = np.array([exp_so3(rng.normal(0, 1e-3, 3)) @ c[0] for c in cams])
+    t = np.array([c[1] + rng.normal(0, 1e-3, 3) for c in cams])
+    v = np.array([s[2] for s in states]) + rng.normal(0, 1e-2, (len(states), 3))
+    for nf in (1, 2):
+        c0, H0, b0 = vi_normal_equations(win, R, t, v, bg + 1e-4, ba, nf, True)
+        c1, H1, b1 = vi_normal_equations_fast(win, R, t, v, bg + 1e-4, ba, nf, True)
+        assert c1 == pytest.approx(c0, rel=1e-9)
+        np.testing.assert_allclose(H1, H0, rtol=1e-8, atol=1e-8 * np.abs(H0).max())
+        np.testing.assert_allclose(b1, b0, rtol=1e-8, atol=1e-8 * np.abs(b0).max())
+        assert vi_normal_equations_fast(win, R, t, v, bg, ba, nf, False)[1] is None

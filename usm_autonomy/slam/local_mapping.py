@@ -31,7 +31,8 @@ import numpy.typing as npt
 
 from usm_autonomy.slam.preintegration import ImuNoise, Preintegrated
 from usm_autonomy.slam.so3 import exp_so3
-from usm_autonomy.slam.vi_factors import ViWindow, vi_normal_equations
+from usm_autonomy.slam.vi_factors import ViWindow
+from usm_autonomy.slam.vi_factors import vi_normal_equations_fast as vi_normal_equations
 
 __all__ = [
     "LocalMappingConfig",

@@ -1,10 +1,11 @@
-"""SlamNode: stereo frames and IMU samples in, odometry and SLAM state out.
+"""SlamNode: stereo frames, IMU and depth samples in, odometry and SLAM state out.
 
-A thin shell around :class:`~usm_autonomy.slam.odometry.StereoOdometry`: IMU samples are
-buffered on the event loop and handed to the core just before each frame, the frame itself is
-tracked in a worker thread (the Numba kernels release the GIL), and the node publishes
-``slam/odometry`` for every tracked frame and ``slam/state`` on every status change. Nothing
-raises out of the node: a failing frame is reported as degraded health and a ``lost`` state.
+A thin shell around :class:`~usm_autonomy.slam.odometry.StereoOdometry`: IMU and
+pressure-depth samples are buffered on the event loop and handed to the core just before each
+frame, the frame itself is tracked in a worker thread (the Numba kernels release the GIL), and
+the node publishes ``slam/odometry`` for every tracked frame and ``slam/state`` on every status
+change. Nothing raises out of the node: a failing frame is reported as degraded health and a
+``lost`` state.
 
 With a :class:`~usm_autonomy.slam.loop.closer.LoopCloser` every keyframe also goes to loop
 closing (its own thread); the published pose is then the odometry pose in the loop-corrected
@@ -21,6 +22,7 @@ import numpy as np
 
 from usm_autonomy.core.geometry import quat_to_rot, rot_to_quat
 from usm_autonomy.core.messages import (
+    DepthSample,
     Event,
     HealthLevel,
     ImuSample,
@@ -29,7 +31,7 @@ from usm_autonomy.core.messages import (
     StereoFrame,
 )
 from usm_autonomy.core.node import Node, NodeContext
-from usm_autonomy.core.topics import EVENTS, IMU, ODOMETRY, SLAM_STATE, STEREO
+from usm_autonomy.core.topics import DEPTH, EVENTS, IMU, ODOMETRY, SLAM_STATE, STEREO
 from usm_autonomy.slam.frontend import StereoRectifier
 from usm_autonomy.slam.odometry import FrameResult, OdometryConfig, StereoCamera, StereoOdometry
 
@@ -62,6 +64,8 @@ class SlamNode(Node):
         self._frames = ctx.bus.subscribe(STEREO)
         self._imu_sub = ctx.bus.subscribe(IMU)
         self._imu_buf: list[ImuSample] = []
+        self._depth_sub = ctx.bus.subscribe(DEPTH)
+        self._depth_buf: list[DepthSample] = []
         self._tracking = asyncio.Event()
         self._last_status: SlamStatus | None = None
         self.frames = 0
@@ -72,16 +76,22 @@ class SlamNode(Node):
         await self._tracking.wait()
 
     async def run(self) -> None:
-        imu_task = asyncio.get_running_loop().create_task(self._collect_imu())
+        loop = asyncio.get_running_loop()
+        tasks = [loop.create_task(self._collect_imu()), loop.create_task(self._collect_depth())]
         try:
             async for frame in self._frames:
                 await self.handle(frame)
         finally:
-            imu_task.cancel()
+            for t in tasks:
+                t.cancel()
 
     async def _collect_imu(self) -> None:
         async for s in self._imu_sub:
             self._imu_buf.append(s)
+
+    async def _collect_depth(self) -> None:
+        async for d in self._depth_sub:
+            self._depth_buf.append(d)
 
     def _process(self, frame: StereoFrame) -> FrameResult:
         left, right = frame.left, frame.right
@@ -132,6 +142,10 @@ class SlamNode(Node):
         for s in self._imu_buf:
             self.odo.add_imu(s.t_ns, s.omega_rad_s, s.accel_m_s2)
         self._imu_buf.clear()
+        self._depth_buf.extend(self._depth_sub.drain())
+        for d in self._depth_buf:
+            self.odo.add_depth(d.t_ns, d.depth_m)
+        self._depth_buf.clear()
         self.frames += 1
         try:
             res = await self.ctx.workers.run(self._process, frame)

@@ -368,7 +368,8 @@ class StereoOdometry:
         before ``t0`` covers the start of the interval (clipped to ``t0``)."""
         s = [x for x in buf if t0 <= x[0] < t1]
         before = [x for x in buf if x[0] < t0]
-        if before and t0 - before[-1][0] < 50_000_000:  # not across an IMU gap
+        starts_late = not s or s[0][0] > t0
+        if before and starts_late and t0 - before[-1][0] < 50_000_000:  # not across a gap
             s.insert(0, (t0, before[-1][1], before[-1][2]))
         if not s:
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -40,6 +41,7 @@ __all__ = [
     "body_state",
     "camera_to_body_jacobian",
     "vi_normal_equations",
+    "vi_normal_equations_fast",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -70,6 +72,24 @@ class ViWindow:
 
     def __post_init__(self) -> None:
         self.info = [None if p is None else _information(p) for p in self.pims]
+        self._packed: tuple[np.ndarray, ...] | None = None
+
+    def packed(self) -> tuple[np.ndarray, ...]:
+        """The preintegrated terms as arrays for the Numba kernel (built once)."""
+        if self._packed is None:
+            n = len(self.pims)
+            valid = np.array([p is not None for p in self.pims], dtype=np.bool_)
+            dR = np.tile(np.eye(3), (n, 1, 1))
+            dv, dp, T = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+            jac, info = np.zeros((n, 5, 3, 3)), np.zeros((n, 9, 9))
+            bg0, ba0 = np.zeros(3), np.zeros(3)
+            for k, (p, L) in enumerate(zip(self.pims, self.info, strict=True)):
+                if p is None or L is None:
+                    continue
+                dR[k], dv[k], dp[k], jac[k], T[k], info[k] = p.dR, p.dv, p.dp, p.jac, p.dt_s, L
+                bg0, ba0 = p.bg0, p.ba0  # one linearisation point per window
+            self._packed = (valid, dR, dv, dp, jac, bg0, ba0, T, info)
+        return self._packed
 
 
 def _information(pim: Preintegrated) -> FloatArray:
@@ -190,3 +210,186 @@ def vi_normal_equations(
             H += w_d * np.outer(row, row)
             b += w_d * r_d * row
     return cost, H, b
+
+
+# ---- Numba kernel of vi_normal_equations (the Python version above is the reference) ------
+
+
+@numba.njit(cache=True, nogil=True)
+def _hat(w: np.ndarray) -> np.ndarray:
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2] = -w[2], w[1]
+    K[1, 0], K[1, 2] = w[2], -w[0]
+    K[2, 0], K[2, 1] = -w[1], w[0]
+    return K
+
+
+@numba.njit(cache=True, nogil=True)
+def _exp(w: np.ndarray) -> np.ndarray:
+    th = np.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+    K = _hat(w)
+    if th < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / (th * th) * K @ K
+
+
+@numba.njit(cache=True, nogil=True)
+def _log(R: np.ndarray) -> np.ndarray:
+    c = min(1.0, max(-1.0, (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5))
+    th = np.arccos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-6:
+        return 0.5 * w
+    if np.pi - th < 1e-4:  # axis from the symmetric part near pi
+        B = 0.5 * (R + np.eye(3))
+        k = np.argmax(np.diag(B))
+        a = np.ascontiguousarray(B[:, k]) / np.sqrt(max(B[k, k], 1e-300))
+        if a @ w < 0.0:
+            a = -a
+        return th * a / np.sqrt(a @ a)
+    return th / (2.0 * np.sin(th)) * w
+
+
+@numba.njit(cache=True, nogil=True)
+def _jr(w: np.ndarray, inverse: bool) -> np.ndarray:
+    th = np.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+    K = _hat(w)
+    if th < 1e-6:
+        return np.eye(3) + 0.5 * K + K @ K / 12.0 if inverse else np.eye(3) - 0.5 * K + K @ K / 6.0
+    if inverse:
+        return np.eye(3) + 0.5 * K + (
+            1.0 / (th * th) - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th))
+        ) * K @ K
+    return np.eye(3) - (1.0 - np.cos(th)) / (th * th) * K + (th - np.sin(th)) / th**3 * K @ K
+
+
+@numba.njit(cache=True, nogil=True)
+def _vi_kernel(
+    R_wb: np.ndarray, p_wb: np.ndarray, v: np.ndarray, bg: np.ndarray, ba: np.ndarray,
+    M: np.ndarray, n_fixed: int, g: np.ndarray,
+    valid: np.ndarray, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray, jac: np.ndarray,
+    bg0: np.ndarray, ba0: np.ndarray, T: np.ndarray, info: np.ndarray,
+    prior_sig: np.ndarray, prior_c: np.ndarray,
+    depth: np.ndarray, depth_origin: float, w_depth: float, p_bd: np.ndarray,
+    H: np.ndarray, b: np.ndarray, want: bool,
+) -> float:
+    """Cost of all factors; with ``want`` adds their J^T L J and J^T L r into H, b."""
+    nk = R_wb.shape[0]
+    n_free = nk - n_fixed
+    o_v = 6 * n_free
+    o_b = o_v + 3 * nk
+    D = o_b + 6
+    cost = 0.0
+    for i in range(nk - 1):
+        if not valid[i]:
+            continue
+        j = i + 1
+        dbg = bg - bg0
+        dba = ba - ba0
+        Tij = T[i]
+        dRc = dR[i] @ _exp(jac[i, 0] @ dbg)
+        dvc = dv[i] + jac[i, 1] @ dbg + jac[i, 2] @ dba
+        dpc = dp[i] + jac[i, 3] @ dbg + jac[i, 4] @ dba
+        RiT = R_wb[i].T.copy()
+        eR = np.ascontiguousarray(dRc.T) @ RiT @ R_wb[j]
+        rR = _log(eR)
+        av = v[j] - v[i] - g * Tij
+        ap = p_wb[j] - p_wb[i] - v[i] * Tij - 0.5 * g * Tij * Tij
+        r = np.empty(9)
+        r[0:3] = rR
+        r[3:6] = RiT @ av - dvc
+        r[6:9] = RiT @ ap - dpc
+        L = info[i]
+        cost += 0.5 * (r @ (L @ r))
+        if not want:
+            continue
+        Jri = _jr(rR, True)
+        Ji = np.zeros((9, 15))
+        Jj = np.zeros((9, 15))
+        Ji[0:3, 0:3] = -Jri @ np.ascontiguousarray(R_wb[j].T) @ R_wb[i]
+        Jj[0:3, 0:3] = Jri
+        Ji[0:3, 9:12] = -Jri @ np.ascontiguousarray(eR.T) @ _jr(jac[i, 0] @ dbg, False) @ jac[i, 0]
+        Ji[3:6, 0:3] = _hat(RiT @ av)
+        Ji[3:6, 6:9] = -RiT
+        Jj[3:6, 6:9] = RiT
+        Ji[3:6, 9:12] = -jac[i, 1]
+        Ji[3:6, 12:15] = -jac[i, 2]
+        Ji[6:9, 0:3] = _hat(RiT @ ap)
+        Ji[6:9, 3:6] = -RiT
+        Ji[6:9, 6:9] = -RiT * Tij
+        Jj[6:9, 3:6] = RiT
+        Ji[6:9, 9:12] = -jac[i, 3]
+        Ji[6:9, 12:15] = -jac[i, 4]
+        rows = np.zeros((9, D))
+        for k, J in ((i, Ji), (j, Jj)):
+            if k >= n_fixed:
+                c0 = 6 * (k - n_fixed)
+                rows[:, c0 : c0 + 6] += np.ascontiguousarray(J[:, 0:6]) @ M[k]
+            rows[:, o_v + 3 * k : o_v + 3 * k + 3] += J[:, 6:9]
+            rows[:, o_b : o_b + 6] += J[:, 9:15]
+        JtL = np.ascontiguousarray(rows.T) @ L
+        H += JtL @ rows
+        b += JtL @ r
+    if want:
+        for q in range(o_v, o_b):
+            H[q, q] += 1e-6
+    for q in range(6):
+        x = (bg[q] if q < 3 else ba[q - 3]) - prior_c[q]
+        rb = x / prior_sig[q]
+        cost += 0.5 * rb * rb
+        if want:
+            H[o_b + q, o_b + q] += 1.0 / prior_sig[q] ** 2
+            b[o_b + q] += rb / prior_sig[q]
+    if np.isfinite(depth_origin):
+        for k in range(nk):
+            d = depth[k]
+            if not np.isfinite(d):
+                continue
+            z = (p_wb[k] + R_wb[k] @ p_bd)[2]
+            rd = z - (d - depth_origin)
+            cost += 0.5 * w_depth * rd * rd
+            if not want or k < n_fixed:
+                continue
+            jn = np.zeros(6)
+            jn[0:3] = -(R_wb[k] @ _hat(p_bd))[2]
+            jn[5] = 1.0
+            row = jn @ M[k]
+            c0 = 6 * (k - n_fixed)
+            for a_ in range(6):
+                b[c0 + a_] += w_depth * rd * row[a_]
+                for b_ in range(6):
+                    H[c0 + a_, c0 + b_] += w_depth * row[a_] * row[b_]
+    return cost
+
+
+def vi_normal_equations_fast(
+    win: ViWindow,
+    R_cw: FloatArray,
+    t_cw: FloatArray,
+    v_w: FloatArray,
+    bg: FloatArray,
+    ba: FloatArray,
+    n_fixed: int,
+    want_system: bool = True,
+) -> tuple[float, FloatArray | None, FloatArray | None]:
+    """:func:`vi_normal_equations` in one Numba kernel (same result; used by the local BA)."""
+    nk = R_cw.shape[0]
+    R_wb = np.empty((nk, 3, 3))
+    p_wb = np.empty((nk, 3))
+    M = np.empty((nk, 6, 6))
+    for k in range(nk):
+        R_wb[k], p_wb[k] = body_state(R_cw[k], t_cw[k], win.R_bc, win.p_bc)
+        M[k] = camera_to_body_jacobian(R_cw[k], win.R_bc, win.p_bc)
+    pk = win.packed()
+    D = 6 * (nk - n_fixed) + 3 * nk + 6
+    H = np.zeros((D, D))
+    b = np.zeros(D)
+    p_bd = np.zeros(3) if win.p_b_depth is None else np.asarray(win.p_b_depth, np.float64)
+    sig = np.array([win.bias_sigma_gyro_rad_s] * 3 + [win.bias_sigma_accel_m_s2] * 3)
+    cost = _vi_kernel(
+        R_wb, p_wb, np.ascontiguousarray(v_w, np.float64), np.asarray(bg, np.float64),
+        np.asarray(ba, np.float64), M, n_fixed, np.asarray(win.g_w, np.float64), *pk,
+        sig, np.concatenate([win.bg0, win.ba0]), np.asarray(win.depth_m, np.float64),
+        float(win.depth_origin_m), 1.0 / win.depth_sigma_m**2, p_bd, H, b, want_system,
+    )  # fmt: skip
+    return float(cost), (H if want_system else None), (b if want_system else None)
