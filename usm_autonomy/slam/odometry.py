@@ -259,7 +259,9 @@ class StereoOdometry:
         #: is anchored: the first keyframe, or the mono-inertial initialisation)
         self._depth_origin_m = float("nan")
         #: first keyframe observation (R_wc, p_wc, uv) of features not yet in the map
-        self._first_obs: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        #: (the pose at that keyframe, pixel, keyframe id: the adjusted pose is used when the
+        #: keyframe is still in the local map)
+        self._first_obs: dict[int, tuple[FloatArray, FloatArray, FloatArray, int]] = {}
         # mono two-view initialisation: reference frame (t, ids, uv, R_wc, p_wc, image, frames)
         self._ref: tuple[int, npt.NDArray[np.int64], FloatArray, FloatArray, FloatArray,
                          npt.NDArray[np.uint8], int] | None = None  # fmt: skip
@@ -416,6 +418,9 @@ class StereoOdometry:
         n_new = 0
         if have:
             obs = [self._first_obs[int(f.ids[k])] for k in have]
+            kfs = self.local_map.kfs
+            obs = [(kfs[o[3]].R_wc, kfs[o[3]].p_wc, o[2], o[3]) if o[3] in kfs else o
+                   for o in obs]
             R0 = np.array([o[0] for o in obs])
             p0 = np.array([o[1] for o in obs])
             uv0 = np.array([o[2] for o in obs])
@@ -434,7 +439,9 @@ class StereoOdometry:
         for k in rows:
             fid = int(f.ids[k])
             if fid not in self._first_obs and fid not in self._map:
-                self._first_obs[fid] = (self._R_wc.copy(), self._p_wc.copy(), f.uv[k].copy())
+                self._first_obs[fid] = (
+                    self._R_wc.copy(), self._p_wc.copy(), f.uv[k].copy(), self.n_keyframes
+                )
         return n_new
 
     def _add_keyframe(
@@ -678,8 +685,8 @@ class StereoOdometry:
 
         for k in self._map:
             self._map[k] = scaled(self._map[k])
-        for k, (R0, p0, uv0) in list(self._first_obs.items()):
-            self._first_obs[k] = (R_al @ R0, scaled(p0), uv0)
+        for k, (R0, p0, uv0, kf0) in list(self._first_obs.items()):
+            self._first_obs[k] = (R_al @ R0, scaled(p0), uv0, kf0)
         self._R_wc = _orthonormalise(R_al @ self._R_wc)
         self._p_wc = scaled(self._p_wc)
         self._vel_p = s * self._vel_p
