@@ -188,14 +188,14 @@ def test_inertial_alignment_is_robust_to_jittered_visual_rotations() -> None:
 
 @pytest.mark.slow
 def test_mono_inertial_initialises_a_map_restarted_after_a_loss_on_its_own_keyframes() -> None:
-    """A monocular map lost (here before its inertial initialisation succeeded) restarts; the
-    new map is initialised from its own keyframes and IMU samples only, scaled about its first
-    keyframe. Mixing in the lost map's keyframes gave a scale of 2.9 instead of 1 here. The
-    test trajectory accelerates gently: the scale criterion is relaxed."""
+    """A monocular map lost (here after its inertial initialisation, at frame 69) restarts
+    unscaled; the new map is initialised again from its own keyframes and IMU samples only,
+    scaled about its first keyframe. Mixing in the lost map's keyframes gave a scale of 2.9
+    instead of 1 here. The test trajectory accelerates gently: the scale criterion is relaxed."""
     init = InertialInitConfig(min_keyframes=5, max_scale_rel_sigma=1.0)
-    odo = StereoOdometry(
-        CAM, OdometryConfig(mode="mono_inertial", init_min_shift_px=8.0, inertial_init=init)
-    )
+    odo = StereoOdometry(CAM, OdometryConfig(
+        mode="mono_inertial", init_min_shift_px=8.0, inertial_init=init, imu_time_offset_s=0.0
+    ))  # ideal IMU: no filter delay
     t_last = None
     lost_at = 100
     black = set(range(lost_at, lost_at + 3))
@@ -219,7 +219,7 @@ def test_mono_inertial_initialises_a_map_restarted_after_a_loss_on_its_own_keyfr
         if k > lost_at + 3 and res.metric and res.status is SlamStatus.TRACKING:
             est.append((t_ns * 1e-9, res.p_mb, rot_to_quat(res.R_mb)))
             gt.append((t_ns * 1e-9, p, rot_to_quat(R)))
-    assert t_restart is not None and not known[lost_at]
+    assert t_restart is not None and known[lost_at - 1] and not all(known[lost_at:])
     assert known[-1], "the restarted map never got its scale"
     assert len(est) >= 10
     e = Trajectory(*(np.array([r[j] for r in est]) for j in range(3)))

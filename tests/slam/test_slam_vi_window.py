@@ -36,8 +36,8 @@ def _trajectory(n_kf: int = 7, per_kf: int = 25, dt: float = 0.008, seed: int = 
                 v0: tuple[float, float, float] = (0.3, 0.05, 0.02)):
     """Body states at keyframes and the IMU samples between them (true biases bg, ba)."""
     rng = np.random.default_rng(seed)
-    bg = np.array([2e-4, -1e-4, 3e-4])
-    ba = np.array([0.01, -0.02, 0.015])
+    bg = np.array([5e-5, -3e-5, 6e-5])
+    ba = np.array([2e-3, -3e-3, 1.5e-3])
     R, p, v = np.eye(3), np.zeros(3), np.array(v0)
     states = [(R.copy(), p.copy(), v.copy())]
     imu = []
@@ -100,7 +100,7 @@ def test_factors_vanish_at_the_truth_and_their_gradient_matches_finite_differenc
     v = np.array([s[2] for s in states])
     # at the truth only the bias prior (about zero) costs anything
     c_true, _, _ = vi_normal_equations(win, R, t, v, bg, ba, 1, False)
-    sig = np.array([1e-3] * 3 + [2e-2] * 3)
+    sig = np.array([2e-4] * 3 + [5e-3] * 3)
     prior = 0.5 * float(np.sum((np.concatenate([bg, ba]) / sig) ** 2))
     assert c_true == pytest.approx(prior, rel=1e-3, abs=1e-6)
     # perturb, then compare b = J^T Lambda r with the numerical gradient of the cost

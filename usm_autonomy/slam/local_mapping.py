@@ -75,8 +75,8 @@ class LocalMappingConfig:
     inertial_factors: bool = True
     depth_factors: bool = True
     depth_sigma_m: float = 0.01  # per keyframe: sensor noise, lever arm and timing
-    bias_sigma_gyro_rad_s: float = 1e-3  # bias prior about the previous window's estimate
-    bias_sigma_accel_m_s2: float = 2e-2
+    bias_sigma_gyro_rad_s: float = 2e-4  # bias prior about the previous window's estimate
+    bias_sigma_accel_m_s2: float = 5e-3
     max_imu_interval_s: float = 1.0  # keyframe culling keeps inertial intervals below this
     imu_noise_scale: float = 3.0  # IMU noise densities x this in the window (model mismatch)
 

@@ -118,6 +118,10 @@ class OdometryConfig:
     # Hardware: calibrate (Kalibr's time offset)
     imu_time_offset_s: float = 0.018
     gravity_init_samples: int = 25  # accelerometer samples (at rest) that align the map's z
+    # inertial modes: the gyro's frame-to-frame rotation as a prior of the motion-only BA
+    # (1-sigma per frame; 0 = off). The gyro is far better than this over 48 ms; the sigma
+    # leaves room for the camera-IMU time offset and extrinsic errors
+    gyro_prior_sigma_rad: float = 2e-3
     # pressure port in the body frame (the depth factors of the visual-inertial window)
     depth_sensor_p_b: tuple[float, float, float] = (0.0, 0.0, 0.0)
     depth_window_s: float = 0.03  # depth readings within this of a keyframe are averaged
@@ -152,11 +156,17 @@ def optimise_pose(
     pixel_sigma: float = 1.0,
     rounds: int = 4,
     iters: int = 10,
+    min_depth: float = 0.05,
+    R_prior_cw: FloatArray | None = None,
+    prior_sigma_rad: float = 0.0,
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """Motion-only BA of ``T_cw`` against fixed points; ``obs`` (N, 3) = [u, v, u_r or NaN].
 
     Gauss-Newton with Huber weights (IRLS) and a left perturbation ``Exp(dtheta)``; after each
-    round points above the chi-square gate are excluded (and may return), ORB-SLAM style.
+    round points above the chi-square gate are excluded (and may return), ORB-SLAM style;
+    points closer than ``min_depth`` (map units: a monocular map's scale is arbitrary) are
+    outliers. ``R_prior_cw`` with ``prior_sigma_rad`` > 0 adds a rotation prior (the gyro's
+    prediction in the inertial modes: ``|Log(R_cw R_prior^T)|^2 / sigma^2``).
     Returns ``(R_cw, t_cw, inlier_mask)``.
     """
     R, t = R_cw.copy(), t_cw.copy()
@@ -189,6 +199,10 @@ def optimise_pose(
             J = np.einsum("nij,njk->nik", Jp, Jxi)
             H = np.einsum("n,nji,njk->ik", w, J, J) + 1e-9 * np.eye(6)
             g = np.einsum("n,nji,nj->i", w, J, r)
+            if R_prior_cw is not None and prior_sigma_rad > 0.0:
+                w_R = 1.0 / prior_sigma_rad**2
+                H[:3, :3] += w_R * np.eye(3)
+                g[:3] += w_R * log_so3(R @ R_prior_cw.T)
             dx = -np.linalg.solve(H, g)
             dR = exp_so3(dx[:3])
             R, t = dR @ R, dR @ t + dx[3:]
@@ -201,7 +215,7 @@ def optimise_pose(
         ur = u - fx * b / Z
         r2 = (u - obs[:, 0]) ** 2 + (v - obs[:, 1]) ** 2
         r2 = r2 + np.where(stereo, (ur - obs[:, 2]) ** 2, 0.0)
-        inlier = (r2 * inv_s2 < chi2_gate) & (pc[:, 2] > 0.05)
+        inlier = (r2 * inv_s2 < chi2_gate) & (pc[:, 2] > min_depth)
         if inlier.sum() < 6:
             break
     return _orthonormalise(R), t, inlier
@@ -254,6 +268,8 @@ class StereoOdometry:
         self._bg = np.zeros(3)
         self._ba = np.zeros(3)
         self._gravity_aligned = False
+        #: body velocity from the visual-inertial window, propagated frame to frame by the IMU
+        self._v_wb: FloatArray | None = None
         self._depth: deque[tuple[int, float]] = deque(maxlen=1000)
         #: depth-sensor reading at the map's z = 0 (NaN until the map's gravity-aligned frame
         #: is anchored: the first keyframe, or the mono-inertial initialisation)
@@ -535,11 +551,27 @@ class StereoOdometry:
                     kf.v_w = res.v_w[kf_id]
         if res.bg is not None and res.ba is not None:
             self._bg, self._ba = res.bg.copy(), res.ba.copy()
+        self._v_wb = self._velocity_now(newest, res.v_w.get(newest))
         for n, kf in enumerate(self.keyframes):
             if kf.kf_id in res.R_wc:
                 T = kf.T_map_cam.copy()
                 T[:3, :3], T[:3, 3] = res.R_wc[kf.kf_id], res.p_wc[kf.kf_id]
                 self.keyframes[n] = Keyframe(kf.t_ns, kf.kf_id, T, kf.point_ids, kf.image)
+
+    def _velocity_now(self, kf_id: int, v_kf: FloatArray | None) -> FloatArray | None:
+        """A keyframe's window velocity propagated with the IMU to the last frame (eq. 38)."""
+        kf = self.local_map.kfs.get(kf_id)
+        if v_kf is None or kf is None or self._last_t_ns is None:
+            return None
+        if kf.t_ns >= self._last_t_ns:
+            return v_kf.copy()
+        w, a, dt = self._imu_between(kf.t_ns, self._last_t_ns)
+        if not dt.size or dt.sum() < 0.9 * (self._last_t_ns - kf.t_ns) * 1e-9:
+            return None
+        pim = Preintegrated(self._bg, self._ba)
+        pim.integrate(w, a, dt)
+        g = np.array([0.0, 0.0, self.cfg.gravity_m_s2])
+        return v_kf + g * pim.dt_s + (kf.R_wc @ self.cam.R_bc.T) @ pim.dv
 
     def _reset_local_map(self) -> None:
         self.mapper.join()
@@ -547,6 +579,7 @@ class StereoOdometry:
         self._ba_due = None
         self.local_map = LocalMap(self.cfg.local_mapping)
         self._depth_origin_m = float("nan")  # re-anchored on the new map's first keyframe
+        self._v_wb = None
         self._epoch += 1
 
     def _result(self, t_ns: int, n_in: int, kf: bool) -> FrameResult:
@@ -748,12 +781,13 @@ class StereoOdometry:
                 self._apply_ba(ba)
         # -- prediction
         dR_c = self._vel_R
+        frame_pim: Preintegrated | None = None
         if inertial and self._last_t_ns is not None:
             w, a, dt = self._imu_between(self._last_t_ns, t_ns)
             if dt.size and dt.sum() > 0.5 * (t_ns - self._last_t_ns) * 1e-9:
-                pim = Preintegrated(bg0=self._bg)
-                pim.integrate(w, a, dt)
-                dR_c = self.cam.R_bc.T @ pim.dR @ self.cam.R_bc
+                frame_pim = Preintegrated(bg0=self._bg, ba0=self._ba)
+                frame_pim.integrate(w, a, dt)
+                dR_c = self.cam.R_bc.T @ frame_pim.dR @ self.cam.R_bc
         if inertial and not self._gravity_aligned:
             # the map's z axis is gravity (down), from the accelerometer at rest (the pool
             # sequences, like EuRoC's, start still); the map waits for enough samples
@@ -766,13 +800,25 @@ class StereoOdometry:
             self._R_wc = R_mb @ self.cam.R_bc
             self._p_wc = R_mb @ self.cam.p_bc
             self._gravity_aligned = True
+        gyro_ok = inertial and dR_c is not self._vel_R  # dR_c came from the gyro
         R_pred = _orthonormalise(self._R_wc @ dR_c)
         p_pred = self._p_wc + self._R_wc @ self._vel_p
+        v_next: FloatArray | None = None
+        if frame_pim is not None and self._v_wb is not None and self._vi_ready:
+            # the window's velocity propagated with the IMU predicts the position (eq. 38)
+            R_wb, p_wb = self._body_pose()
+            g = np.array([0.0, 0.0, self.cfg.gravity_m_s2])
+            T = frame_pim.dt_s
+            p_wb_j = p_wb + self._v_wb * T + 0.5 * g * T * T + R_wb @ frame_pim.dp
+            v_next = self._v_wb + g * T + R_wb @ frame_pim.dv
+            p_pred = p_wb_j + (R_wb @ frame_pim.dR) @ self.cam.p_bc
         predicted = None
         if self._map and self.cfg.seed_klt and inertial and dR_c is not self._vel_R:
             # seed KLT with the gyro-predicted rotation only (translation over one frame is
             # small; a wrong constant-velocity guess would pull tracks onto neighbouring texture)
-            R_cw, t_cw = R_pred.T, -R_pred.T @ self._p_wc
+            # (with the window's velocity the IMU predicts the translation too)
+            p_seed = p_pred if v_next is not None else self._p_wc
+            R_cw, t_cw = R_pred.T, -R_pred.T @ p_seed
             predicted = {}
             for fid, pw in self._map.items():
                 pc = R_cw @ pw + t_cw
@@ -801,7 +847,10 @@ class StereoOdometry:
             ur = f.uv[has, 0] - f.disparity_px[has]
             obs = np.column_stack([f.uv[has], ur])
             R_cw, t_cw, inl = optimise_pose(
-                R_pred.T, -R_pred.T @ p_pred, pw, obs, self.cam, self.cfg.pixel_sigma
+                R_pred.T, -R_pred.T @ p_pred, pw, obs, self.cam, self.cfg.pixel_sigma,
+                min_depth=0.05 if self.scale_known else 1e-9,
+                R_prior_cw=R_pred.T if gyro_ok else None,
+                prior_sigma_rad=self.cfg.gyro_prior_sigma_rad,
             )
             res_in = int(inl.sum())
             if self.cfg.local_mapping.enabled:
@@ -811,6 +860,7 @@ class StereoOdometry:
             self.reason = f"{res_in} inliers (< {self.cfg.min_inliers})"
             # dead-reckon this frame, then hold still: a velocity from a failing track is suspect
             self._R_wc, self._p_wc = R_pred, p_pred
+            self._v_wb = None
             if not self.mono:
                 self._vel_R, self._vel_p = np.eye(3), np.zeros(3)
             self._map.clear()
@@ -829,6 +879,7 @@ class StereoOdometry:
             self.local_map.retire(i, self._map.pop(i))
         self._vel_R = _orthonormalise(prev_R.T @ self._R_wc)
         self._vel_p = prev_R.T @ (self._p_wc - prev_p)
+        self._v_wb = v_next
         if dt_s > 0:
             self._v_m = (self._p_wc - prev_p) / dt_s
         waiting_imu = self.mono and inertial and not self.scale_known

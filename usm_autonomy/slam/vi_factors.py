@@ -67,8 +67,8 @@ class ViWindow:
     depth_origin_m: float = float("nan")
     p_b_depth: FloatArray | None = None  # pressure port in the body frame (None: the origin)
     depth_sigma_m: float = 0.01
-    bias_sigma_gyro_rad_s: float = 1e-3
-    bias_sigma_accel_m_s2: float = 2e-2
+    bias_sigma_gyro_rad_s: float = 2e-4
+    bias_sigma_accel_m_s2: float = 5e-3
 
     def __post_init__(self) -> None:
         self.info = [None if p is None else _information(p) for p in self.pims]
