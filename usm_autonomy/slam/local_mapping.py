@@ -79,6 +79,12 @@ class LocalMappingConfig:
     bias_sigma_accel_m_s2: float = 5e-3
     max_imu_interval_s: float = 1.0  # keyframe culling keeps inertial intervals below this
     imu_noise_scale: float = 3.0  # IMU noise densities x this in the window (model mismatch)
+    # a solved window with biases beyond these bounds (far beyond a STIM300's turn-on biases of
+    # ~1e-3 rad/s and ~0.02 m/s^2), or whose inertial chi2 per residual exceeds the next
+    # value, is rejected and solved from vision alone
+    max_gyro_bias_rad_s: float = 5e-3
+    max_accel_bias_m_s2: float = 0.2
+    max_inertial_chi2: float = 25.0
 
 
 @dataclass
@@ -121,6 +127,7 @@ class BaJob:
     points: dict[int, FloatArray]
     n_fixed: int
     inertial: InertialContext | None = None
+    mono_gauge: bool = False  # a monocular window: vision alone needs one more fixed pose
 
 
 @dataclass
@@ -140,6 +147,7 @@ class BaResult:
     bg: FloatArray | None = None
     ba: FloatArray | None = None
     cost_inertial: float = 0.0
+    inertial_rejected: str = ""  # why the inertial solution was rejected ("" = not rejected)
 
 
 class LocalMap:
@@ -578,10 +586,35 @@ def local_bundle_adjustment(
         res_R, res_p, pts, cost0, cost, time.perf_counter() - t_start, int(ko.size), outliers
     )
     if vi is not None and ko.size >= 10 and n_free >= 1:
+        c_in = vi_normal_equations(vi.win, R, t, vi.v, vi.bg, vi.ba, nf, False)[0]
+        why = _inertial_inconsistency(vi, c_in, c)
+        if why:
+            # the IMU disagrees with the images (a wrong initial scale or gravity, a bad
+            # track): solve the window again from vision alone and report the rejection
+            vis = local_bundle_adjustment(
+                BaJob(job.kfs, job.points, job.n_fixed + (1 if job.mono_gauge else 0)),
+                fx, fy, cx, cy, baseline_m, cfg,
+            )
+            vis.inertial_rejected = why
+            vis.seconds = time.perf_counter() - t_start
+            return vis
         res.v_w = {kf.kf_id: vi.v[k].copy() for k, kf in enumerate(job.kfs)}
         res.bg, res.ba = vi.bg.copy(), vi.ba.copy()
-        res.cost_inertial = vi_normal_equations(vi.win, R, t, vi.v, vi.bg, vi.ba, nf, False)[0]
+        res.cost_inertial = c_in
     return res
+
+
+def _inertial_inconsistency(vi: _Inertial, cost_inertial: float, c: LocalMappingConfig) -> str:
+    """Why a solved visual-inertial window is not to be trusted ("" when it is)."""
+    n_imu = sum(p is not None for p in vi.win.pims)
+    bg, ba = float(np.linalg.norm(vi.bg)), float(np.linalg.norm(vi.ba))
+    if bg > c.max_gyro_bias_rad_s or ba > c.max_accel_bias_m_s2:
+        return (f"implausible biases |bg| {bg:.2e} rad/s, |ba| {ba:.3f} m/s^2 "
+                f"(> {c.max_gyro_bias_rad_s:g}, {c.max_accel_bias_m_s2:g})")
+    per = 2.0 * cost_inertial / max(1, 9 * n_imu)
+    if per > c.max_inertial_chi2:
+        return f"inertial chi2 {per:.1f} per residual (> {c.max_inertial_chi2:g})"
+    return ""
 
 
 @dataclass

@@ -268,6 +268,7 @@ class StereoOdometry:
         self._bg = np.zeros(3)
         self._ba = np.zeros(3)
         self._gravity_aligned = False
+        self.inertial_rejections = 0  # visual-inertial windows solved again from vision alone
         #: body velocity from the visual-inertial window, propagated frame to frame by the IMU
         self._v_wb: FloatArray | None = None
         self._depth: deque[tuple[int, float]] = deque(maxlen=1000)
@@ -433,10 +434,10 @@ class StereoOdometry:
         have = [k for k in rows if use and int(f.ids[k]) in self._first_obs]
         n_new = 0
         if have:
+            # the pose recorded at the first keyframe, not its adjusted pose: measured on the
+            # pool, triangulating against the adjusted pose lost track more often in the mono
+            # modes (mono lin3 29.8 % against 4.8 %, mono-inertial lin3 4.1 % against 0.5 %)
             obs = [self._first_obs[int(f.ids[k])] for k in have]
-            kfs = self.local_map.kfs
-            obs = [(kfs[o[3]].R_wc, kfs[o[3]].p_wc, o[2], o[3]) if o[3] in kfs else o
-                   for o in obs]
             R0 = np.array([o[0] for o in obs])
             p0 = np.array([o[1] for o in obs])
             uv0 = np.array([o[2] for o in obs])
@@ -517,6 +518,8 @@ class StereoOdometry:
         job = lm.job(self._map, n_fixed, ctx)
         if job is not None and job.inertial is None and self.mono:
             job = lm.job(self._map, n_fixed + 1)  # vision alone: fix the scale gauge too
+        if job is not None:
+            job.mono_gauge = self.mono
         if job is not None and self.mapper.submit(job):
             self._job_epoch = self._epoch
             self._ba_due = self._n_frames + self.cfg.local_mapping.apply_after_frames
@@ -551,6 +554,8 @@ class StereoOdometry:
                     kf.v_w = res.v_w[kf_id]
         if res.bg is not None and res.ba is not None:
             self._bg, self._ba = res.bg.copy(), res.ba.copy()
+        if res.inertial_rejected:
+            self.inertial_rejections += 1
         self._v_wb = self._velocity_now(newest, res.v_w.get(newest))
         for n, kf in enumerate(self.keyframes):
             if kf.kf_id in res.R_wc:
@@ -572,6 +577,11 @@ class StereoOdometry:
         pim.integrate(w, a, dt)
         g = np.array([0.0, 0.0, self.cfg.gravity_m_s2])
         return v_kf + g * pim.dt_s + (kf.R_wc @ self.cam.R_bc.T) @ pim.dv
+
+    @staticmethod
+    def _median_depth(p_w: FloatArray, R_wc: FloatArray, p_wc: FloatArray) -> float:
+        z = (p_w - p_wc) @ R_wc[:, 2]
+        return float(np.median(z)) if z.size else 1.0
 
     def _reset_local_map(self) -> None:
         self.mapper.join()
@@ -788,9 +798,12 @@ class StereoOdometry:
                 frame_pim = Preintegrated(bg0=self._bg, ba0=self._ba)
                 frame_pim.integrate(w, a, dt)
                 dR_c = self.cam.R_bc.T @ frame_pim.dR @ self.cam.R_bc
-        if inertial and not self._gravity_aligned:
+        if inertial and not self.mono and not self._gravity_aligned:
             # the map's z axis is gravity (down), from the accelerometer at rest (the pool
-            # sequences, like EuRoC's, start still); the map waits for enough samples
+            # sequences, like EuRoC's, start still); the map waits for enough samples. Not in
+            # mono-inertial mode: its initialisation estimates gravity (measured: starting the
+            # monocular map gravity-aligned delayed that initialisation on pool_rot1 from 6 s
+            # to 21 s; not understood yet, the alignment should be invariant to it)
             _, a, _ = self._imu_between(t_ns - 500_000_000, t_ns + 1)
             if a.shape[0] < self.cfg.gravity_init_samples:
                 self.reason = (f"waiting for IMU: {a.shape[0]} of "
@@ -848,7 +861,9 @@ class StereoOdometry:
             obs = np.column_stack([f.uv[has], ur])
             R_cw, t_cw, inl = optimise_pose(
                 R_pred.T, -R_pred.T @ p_pred, pw, obs, self.cam, self.cfg.pixel_sigma,
-                min_depth=0.05 if self.scale_known else 1e-9,
+                # a monocular map's unit is arbitrary: 5 % of the points' median depth
+                min_depth=0.05 if self.scale_known else 0.05 * self._median_depth(pw, R_pred,
+                                                                                 p_pred),
                 R_prior_cw=R_pred.T if gyro_ok else None,
                 prior_sigma_rad=self.cfg.gyro_prior_sigma_rad,
             )

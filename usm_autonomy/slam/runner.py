@@ -246,6 +246,8 @@ def run_euroc(
             f"local BA: {ba.size} runs, mean {ba.mean():.1f} ms, max {ba.max():.1f} ms, "
             f"{odo.mapper.skipped} keyframes while busy"
         )
+        if odo.inertial_rejections:
+            note += f", {odo.inertial_rejections} inertial windows rejected (solved visually)"
     return RunSummary(
         n,
         len(poses),
