@@ -119,9 +119,14 @@ class SimEngine:
         self.optics = water_optics(scn.water, scn.lights)
         self.renderers: tuple[Renderer, Renderer] | None = None
         if render:
+            # the lamp is mounted at lights.offset_m in the left camera's frame: both cameras
+            # see the scene lit by that one lamp
+            T_c1_c0 = np.linalg.inv(self.rig.T_b_c1) @ self.rig.T_b_c0
+            lamp_c1 = T_c1_c0[:3, :3] @ self.optics.light_offset_c + T_c1_c0[:3, 3]
             self.renderers = (
                 Renderer(self.world, self.rig.left, self.optics, scn.camera, seed=scn.seed),
-                Renderer(self.world, self.rig.right, self.optics, scn.camera, seed=scn.seed + 1),
+                Renderer(self.world, self.rig.right, self.optics, scn.camera, seed=scn.seed + 1,
+                         lamp_offset_c=lamp_c1),
             )
         self.k = 0  # next IMU sample index
         self.shutter_s = sensors.camera.shutter_s
@@ -199,8 +204,15 @@ class SimEngine:
             Ta, Tb = self.body_pose(motion, i, -half), self.body_pose(motion, i, half)
             s0 = (Ta @ self.rig.T_b_c0, Tb @ self.rig.T_b_c0)
             s1 = (Ta @ self.rig.T_b_c1, Tb @ self.rig.T_b_c1)
-        left = self.renderers[0].render(T0, t_s, seed=2 * seq, shutter=s0)
-        right = self.renderers[1].render(T1, t_s, seed=2 * seq + 1, shutter=s1)
+        if self.scn.camera.right_view == "warp":
+            # the right view re-projects the left one; only its holes are ray-cast
+            left, scene = self.renderers[0].render_source(T0, t_s, seed=2 * seq, shutter=s0)
+            right, _ = self.renderers[1].render_warped(
+                T1, t_s, left, scene, self.renderers[0].rays, T0, seed=2 * seq + 1, shutter=s1
+            )
+        else:
+            left = self.renderers[0].render(T0, t_s, seed=2 * seq, shutter=s0)
+            right = self.renderers[1].render(T1, t_s, seed=2 * seq + 1, shutter=s1)
         if boxes:
             b, cls, inst = frame_boxes(
                 self.world, self.rig.left, T0, left.depth_m, left.label,
@@ -214,7 +226,7 @@ class SimEngine:
         """Load the rendering kernels (compiling them on a cold cache) and the truth index."""
         self.world.perception_cloud(np.zeros(3), 0.1)
         if self.renderers is not None:
-            self.renderers[0].warm_up()
+            self.renderers[0].warm_up(warp=self.scn.camera.right_view == "warp")
 
     # -- truth -----------------------------------------------------------------------------
     def perfect_cloud(self, p_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -32,7 +32,10 @@ from usm_autonomy.sim.heightfield_cast import (
 )
 from usm_autonomy.sim.textures import mip_level, sample_caustic, sample_texture
 
-__all__ = ["cast_frame", "encode_signal", "OPT", "OPTICS_LEN", "TILE_PX", "TILE_MAX", "LUT_STEP"]
+__all__ = [
+    "cast_frame", "encode_signal", "bin_snow", "snow_at", "tile_size", "OPT", "OPTICS_LEN",
+    "TILE_PX", "TILE_MAX", "LUT_STEP",
+]
 
 TILE_PX = 16
 TILE_MAX = 48
@@ -189,20 +192,62 @@ LUT_STEP = 16.0  # entries per DN of the noise and gamma tables
 def encode_signal(x, n, sigma_lut, gamma_lut):
     """Linear signal (1.0 = full scale) to a gamma-encoded DN with photon and read noise.
 
-    ``sigma_lut`` and ``gamma_lut`` are tabulated at LUT_STEP entries per DN (4097 entries).
+    ``sigma_lut`` and ``gamma_lut`` are tabulated at LUT_STEP entries per DN (4097 entries);
+    ``gamma_lut`` maps 0 DN to 0 and 255 DN to 255, so clamping the noisy signal to [0, 255]
+    before the look-up saturates it. Written without branches (clamps as min/max): the
+    encoding of a whole image runs about 1.5x faster than with early returns.
     """
-    s = x * 255.0
-    if s < 0.0:
-        s = 0.0
-    i = int(s * LUT_STEP)
-    if i > 4095:
-        i = 4095
-    s += sigma_lut[i] * n
-    if s <= 0.0:
-        return 0.0
-    if s >= 255.0:
-        return 255.0
+    s = max(x * 255.0, 0.0)
+    i = min(int(s * LUT_STEP), 4095)
+    s = min(max(s + sigma_lut[i] * n, 0.0), 255.0)
     return gamma_lut[int(s * LUT_STEP)]
+
+
+@numba.njit(cache=True, nogil=True)
+def tile_size(W):
+    """Pixels per side of the culling / marine-snow tiles: 16 px at 644 columns (the tiles keep
+    their angular size when the resolution changes)."""
+    return max(4, (TILE_PX * W + 322) // 644)
+
+
+@numba.njit(cache=True, nogil=True)
+def bin_snow(snow, tile, ntx, nty):
+    """Marine-snow particles (rows u, v, radius px, depth, r, g, b) binned to the tiles their
+    discs touch: (count per tile, particle indices per tile)."""
+    snow_n = np.zeros(ntx * nty, np.int64)
+    snow_items = np.empty((ntx * nty, TILE_MAX), np.int64)
+    for k in range(snow.shape[0]):
+        reach = 2.0 * snow[k, 2] + 1.0
+        tx0 = max(int((snow[k, 0] - reach) // tile), 0)
+        tx1 = min(int((snow[k, 0] + reach) // tile), ntx - 1)
+        ty0 = max(int((snow[k, 1] - reach) // tile), 0)
+        ty1 = min(int((snow[k, 1] + reach) // tile), nty - 1)
+        for ty in range(ty0, ty1 + 1):
+            for tx in range(tx0, tx1 + 1):
+                kk = ty * ntx + tx
+                if snow_n[kk] < TILE_MAX:
+                    snow_items[kk, snow_n[kk]] = k
+                    snow_n[kk] += 1
+    return snow_n, snow_items
+
+
+@numba.njit(cache=True, nogil=True)
+def snow_at(snow, snow_n, snow_items, k_tile, u, v, d_here):
+    """Radiance (r, g, b) the marine-snow discs in front of depth ``d_here`` add at (u, v)."""
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    for j in range(snow_n[k_tile]):
+        q = snow_items[k_tile, j]
+        if snow[q, 3] >= d_here:
+            continue
+        d2 = ((u - snow[q, 0]) ** 2 + (v - snow[q, 1]) ** 2) / (snow[q, 2] ** 2)
+        if d2 < 4.0:
+            a = math.exp(-d2)
+            r += a * snow[q, 4]
+            g += a * snow[q, 5]
+            b += a * snow[q, 6]
+    return r, g, b
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -219,8 +264,8 @@ def _smooth(e0, e1, x):
 def cast_frame(
     rays, R_wc, o_w, hf, hf_meta, hf_slope, hf_mat, seabed_rgb, room, prims, materials,
     tex_data, tex_levels, tex_info, tex_texel, caustic, lut_t, lut_z, optics, snow,
-    gain, noise, noise_off, sigma_lut, gamma_lut, encode, out_rgb, out_depth, out_label,
-    out_img,
+    gain, noise, noise_off, sigma_lut, gamma_lut, encode, mask, out_rgb, out_depth, out_label,
+    out_img, out_scene,
 ):
     """Render one camera into ``out_rgb`` (H, W, 3), ``out_depth`` (H, W), ``out_label``.
 
@@ -232,6 +277,12 @@ def cast_frame(
     applied in the same pass: gain, photon/read noise (``sigma_lut``, ``noise`` from
     ``noise_off``), gamma (``gamma_lut``), quantisation into ``out_img`` (H, W, 1 or 3);
     ``out_rgb`` always receives the linear radiance before the gain.
+
+    ``mask`` (H, W) uint8 restricts the per-pixel pass to its non-zero pixels (the others are
+    left untouched); an empty (0, 0) mask renders every pixel. ``out_scene`` (H, W, 3), unless
+    empty (0, 0, 3), receives the radiance J leaving the hit surface towards the camera, before
+    the water path (0 where nothing is hit): what a second view re-projects and then attenuates
+    over its own range (:mod:`usm_autonomy.sim.view_warp`).
     """
     H = rays.shape[0]
     W = rays.shape[1]
@@ -270,7 +321,7 @@ def cast_frame(
         n_cand += 1
     # --- tiles: cone of rays and the candidate primitives overlapping it -------------------
     # (tiles keep their angular size when the resolution changes: 16 px at 644 columns)
-    tile = max(4, (TILE_PX * W + 322) // 644)
+    tile = tile_size(W)
     ntx = (W + tile - 1) // tile
     nty = (H + tile - 1) // tile
     tile_n = np.zeros(ntx * nty, np.int64)
@@ -350,28 +401,19 @@ def cast_frame(
     n_t = lut_t.shape[0]
     n_z = lut_z.shape[0]
     # --- marine snow: particles binned to the tiles their discs touch ----------------------
-    snow_n = np.zeros(ntx * nty, np.int64)
-    snow_items = np.empty((ntx * nty, TILE_MAX), np.int64)
-    for k in range(snow.shape[0]):
-        reach = 2.0 * snow[k, 2] + 1.0
-        tx0 = max(int((snow[k, 0] - reach) // tile), 0)
-        tx1 = min(int((snow[k, 0] + reach) // tile), ntx - 1)
-        ty0 = max(int((snow[k, 1] - reach) // tile), 0)
-        ty1 = min(int((snow[k, 1] + reach) // tile), nty - 1)
-        for ty in range(ty0, ty1 + 1):
-            for tx in range(tx0, tx1 + 1):
-                kk = ty * ntx + tx
-                if snow_n[kk] < TILE_MAX:
-                    snow_items[kk, snow_n[kk]] = k
-                    snow_n[kk] += 1
+    snow_n, snow_items = bin_snow(snow, tile, ntx, nty)
     n_noise = noise.shape[0]
     nidx = noise_off % n_noise
     mono = out_img.shape[2] == 1
+    use_mask = mask.shape[0] == H
+    keep_scene = out_scene.shape[0] == H
     # --- per pixel ---------------------------------------------------------------------------
     for v in range(H):
         ci0 = v // COARSE
         ci1 = min(ci0 + 1, Hc - 1)
         for u in range(W):
+            if use_mask and mask[v, u] == 0:
+                continue
             rx = rays[v, u, 0]
             ry = rays[v, u, 1]
             rz = rays[v, u, 2]
@@ -680,9 +722,18 @@ def cast_frame(
                     g_l = ag * kg
                     b_l = ab * kb
                 out_depth[v, u] = t_best * rz
+                if keep_scene:
+                    # what leaves the surface towards the camera (before the water path)
+                    out_scene[v, u, 0] = r_l / lut_t[it, 0]
+                    out_scene[v, u, 1] = g_l / lut_t[it, 1]
+                    out_scene[v, u, 2] = b_l / lut_t[it, 2]
             else:
                 out_depth[v, u] = np.inf
                 it = n_t - 1
+                if keep_scene:
+                    out_scene[v, u, 0] = 0.0
+                    out_scene[v, u, 1] = 0.0
+                    out_scene[v, u, 2] = 0.0
             # veiling light and lamp backscatter along the ray
             r_l += lut_t[it, 3]
             g_l += lut_t[it, 4]
@@ -697,19 +748,12 @@ def cast_frame(
                     b_l += k_ * lut_t[it, 8]
             if t_portal < t_best:
                 label = portal_id
-            ns = snow_n[k_tile]
-            if ns > 0:
+            if snow_n[k_tile] > 0:
                 d_here = t_best * rz if hit != -1 else np.inf
-                for j in range(ns):
-                    q = snow_items[k_tile, j]
-                    if snow[q, 3] >= d_here:
-                        continue
-                    d2 = ((u - snow[q, 0]) ** 2 + (v - snow[q, 1]) ** 2) / (snow[q, 2] ** 2)
-                    if d2 < 4.0:
-                        a = math.exp(-d2)
-                        r_l += a * snow[q, 4]
-                        g_l += a * snow[q, 5]
-                        b_l += a * snow[q, 6]
+                sr, sg, sb = snow_at(snow, snow_n, snow_items, k_tile, u, v, d_here)
+                r_l += sr
+                g_l += sg
+                b_l += sb
             sc = expo * vig
             r_l *= sc
             g_l *= sc

@@ -10,6 +10,11 @@ re-projected through the camera poses at shutter open and close using its depth)
 the image the renderer returns the z-depth and the instance-label buffers used for ground truth
 and the linear radiance.
 
+The right camera of a stereo pair can instead be rendered by re-projecting the left view
+(``render_source`` / ``render_warped``, :mod:`usm_autonomy.sim.view_warp`): only the pixels the
+re-projection does not cover are ray-cast, then the right camera's own water path, snow,
+metering, noise and encoding are applied.
+
 Presets: ``full`` renders 644 x 482, ``half`` 322 x 241 and ``quarter`` 161 x 120 with the
 intrinsics scaled accordingly (section ``camera.preset`` of a scenario).
 """
@@ -28,6 +33,7 @@ from usm_autonomy.sim.optics import WaterOptics
 from usm_autonomy.sim.raycast import LUT_STEP, OPT, OPTICS_LEN, cast_frame, encode_signal
 from usm_autonomy.sim.scenarios import CameraModelSection
 from usm_autonomy.sim.textures import TEX_CAUSTIC
+from usm_autonomy.sim.view_warp import MAX_SPREAD_PX, relative_pose, respond_frame, warp_view
 from usm_autonomy.sim.world import World
 
 __all__ = ["FrameOutput", "Renderer", "SNOW_BOX_M", "block_shallowest"]
@@ -40,6 +46,9 @@ LUT_PER_M = 100.0  # range / depth resolution of the attenuation tables (1 cm)
 #: caustic tiles by (id of the world's caustic texture, blur): (texture, t_s, tile); the texture
 #: is kept referenced so its id stays unique while the entry lives
 _CAUSTIC_SHARED: dict[tuple[int, float], tuple[np.ndarray, float, np.ndarray]] = {}
+_ALL_PIXELS = np.zeros((0, 0), np.uint8)  # empty mask: cast every pixel
+_NO_SCENE = np.zeros((0, 0, 3), np.float32)  # empty buffer: no scene radiance wanted
+_NO_SNOW = np.zeros((0, 7))
 
 
 def block_shallowest(depth: np.ndarray, block: int, shape: tuple[int, ...]) -> np.ndarray:
@@ -160,11 +169,17 @@ class Renderer:
         optics: WaterOptics,
         cam_sec: CameraModelSection,
         seed: int = 0,
+        lamp_offset_c: np.ndarray | None = None,
     ) -> None:
+        """``lamp_offset_c``: the vehicle lamp in this camera's frame (default the optics'
+        ``light_offset_c``, which is given in the left camera's frame)."""
         self.world = world
         self.camera = camera
         self.optics = optics
         self.cam_sec = cam_sec
+        self.lamp_offset_c = np.asarray(
+            optics.light_offset_c if lamp_offset_c is None else lamp_offset_c, dtype=float
+        )
         self.rays = camera.ray_lut(cam_sec.vignetting)
         meter = np.ascontiguousarray(self.rays[::METER_STRIDE, ::METER_STRIDE])
         meter.setflags(write=False)
@@ -265,7 +280,7 @@ class Renderer:
         vec[OPT["lamp_cos_outer"]] = o.light_cos_outer
         vec[OPT["lamp_cos_inner"]] = o.light_cos_inner
         R = T_w_c[:3, :3]
-        vec[OPT["lamp_pos"] : OPT["lamp_pos"] + 3] = T_w_c[:3, 3] + R @ o.light_offset_c
+        vec[OPT["lamp_pos"] : OPT["lamp_pos"] + 3] = T_w_c[:3, 3] + R @ self.lamp_offset_c
         vec[OPT["lamp_axis"] : OPT["lamp_axis"] + 3] = R[:, 2]
         vec[OPT["max_range"]] = self.max_range_m
         vec[OPT["exposure"]] = 1.0  # the gain is applied by the camera response
@@ -308,11 +323,28 @@ class Renderer:
         self._lut_last = (cam_depth, lut_t)
         return lut_t, self._lut_z
 
-    def warm_up(self) -> None:
-        """Load (or compile) the Numba kernels with small renders of this camera."""
+    def warm_up(self, warp: bool = False) -> None:
+        """Load (or compile) the Numba kernels with small renders of this camera (``warp``:
+        also the kernels of :meth:`render_warped`)."""
         T = np.eye(4)
         T[:3, 3] = [self.world.seabed.x0, self.world.seabed.y0, 0.5]
-        self._cast(self._rays_meter, T, 0.0, np.zeros((0, 7)), 1.0, 0, True)
+        self._cast(self._rays_meter, T, 0.0, _NO_SNOW, 1.0, 0, True)
+        if warp:
+            rays = np.ascontiguousarray(self.rays[:8, :8])
+            rays.setflags(write=False)  # the kernels see the renderers' read-only ray tables
+            scene = np.zeros((8, 8, 3), np.float32)
+            dep = np.full((8, 8), np.inf, np.float32)
+            lab = np.zeros((8, 8), np.int32)
+            hole = np.zeros((8, 8), np.uint8)
+            eye = np.eye(3)
+            warp_view(scene, dep, lab, rays, eye, np.zeros(3), self._cam, MAX_SPREAD_PX,
+                      scene.copy(), dep.copy(), lab.copy(), hole)
+            lut_t, _ = self.attenuation_luts(0.5)
+            respond_frame(scene, dep, rays, lut_t, self.optics_vector(T, 0.0), _NO_SNOW, 1.0,
+                          self._noise, 0, self.sigma_lut(1.0), self._gamma_lut, True,
+                          scene.copy(), np.empty((8, 8, 3), np.uint8))
+            self._cast(self._rays_meter, T, 0.0, _NO_SNOW, 1.0, 0, False, True,
+                       np.ones(self._rays_meter.shape[:2], np.uint8))
         if self.cam_sec.motion_blur:
             rad = np.zeros((8, 8, 3), np.float32)
             dep = np.full((8, 8), np.inf, np.float32)
@@ -375,7 +407,7 @@ class Renderer:
         )
         light = np.zeros((pc.shape[0], 3))
         if opt.light_power > 0:
-            lp = opt.light_offset_c
+            lp = self.lamp_offset_c
             dv = pc - lp
             dl = np.linalg.norm(dv, axis=1)
             cosl = dv[:, 2] / np.maximum(dl, 1e-6)
@@ -401,11 +433,22 @@ class Renderer:
         gain: float,
         noise_off: int,
         encode: bool,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        keep_scene: bool = False,
+        mask: np.ndarray = _ALL_PIXELS,
+        bufs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Run ``cast_frame``: (radiance, z-depth, label, image, scene radiance or empty).
+
+        ``mask`` restricts it to some pixels of the buffers ``bufs`` = (radiance, depth,
+        label, scene radiance), which it then fills in place."""
         H, W = rays.shape[0], rays.shape[1]
-        rgb = np.empty((H, W, 3), np.float32)
-        depth = np.empty((H, W), np.float32)
-        label = np.empty((H, W), np.int32)
+        if bufs is None:
+            rgb = np.empty((H, W, 3), np.float32)
+            depth = np.empty((H, W), np.float32)
+            label = np.empty((H, W), np.int32)
+            scene = np.empty((H, W, 3), np.float32) if keep_scene else _NO_SCENE
+        else:
+            rgb, depth, label, scene = bufs
         img = np.empty((H, W, 1 if self.cam_sec.color == "mono" else 3), np.uint8)
         R = np.ascontiguousarray(T_w_c[:3, :3], np.float64)
         o = np.ascontiguousarray(T_w_c[:3, 3], np.float64)
@@ -416,10 +459,10 @@ class Renderer:
             rays, R, o, self._hf, self._hf_meta, self._hf_slope, self._hf_mat,
             self.world.seabed_rgb, self.world.room, self._prims, self._mats, data, levels, info,
             texel, self.caustic_tile(t_s), lut_t, lut_z, self.optics_vector(T_w_c, t_s), snow,
-            gain, self._noise, noise_off, self.sigma_lut(gain), self._gamma_lut, encode,
-            rgb, depth, label, img,
+            gain, self._noise, noise_off, self.sigma_lut(gain), self._gamma_lut, encode, mask,
+            rgb, depth, label, img, scene,
         )
-        return rgb, depth, label, img
+        return rgb, depth, label, img, scene
 
     def render(
         self,
@@ -433,23 +476,121 @@ class Renderer:
         ``shutter`` = (T_w_c at shutter open, T_w_c at shutter close) enables motion blur.
         Auto-exposure meters a render of every 16th pixel first (no snow, no noise).
         """
+        return self._render(T_w_c, t_s, seed, shutter, False)[0]
+
+    def render_source(
+        self,
+        T_w_c: np.ndarray,
+        t_s: float,
+        seed: int = 0,
+        shutter: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[FrameOutput, np.ndarray]:
+        """:meth:`render` and the radiance J (H, W, 3) leaving each pixel's surface (before the
+        water path, marine snow and vignetting), which :meth:`render_warped` of the other
+        camera re-projects."""
+        return self._render(T_w_c, t_s, seed, shutter, True)
+
+    def _render(
+        self,
+        T_w_c: np.ndarray,
+        t_s: float,
+        seed: int,
+        shutter: tuple[np.ndarray, np.ndarray] | None,
+        keep_scene: bool,
+    ) -> tuple[FrameOutput, np.ndarray]:
         gain = self.cam_sec.exposure
         if self.cam_sec.auto_exposure:
-            meter = self._cast(self._rays_meter, T_w_c, t_s, np.zeros((0, 7)), 1.0, 0, False)
+            meter = self._cast(self._rays_meter, T_w_c, t_s, _NO_SNOW, 1.0, 0, False)
             gain = self.gain(meter[0], stride=1)
-        off = int(np.random.default_rng([seed, 22]).integers(0, _NOISE_LEN))
+        off = self._noise_offset(seed)
         blur = shutter is not None and self.cam_sec.motion_blur
-        rgb, depth, label, img = self._cast(
-            self.rays, T_w_c, t_s, self._snow(T_w_c, t_s), gain, off, not blur
+        rgb, depth, label, img, scene = self._cast(
+            self.rays, T_w_c, t_s, self._snow(T_w_c, t_s), gain, off, not blur, keep_scene
         )
         if blur:
             assert shutter is not None
-            T_o = np.linalg.inv(shutter[0]) @ T_w_c
-            T_c = np.linalg.inv(shutter[1]) @ T_w_c
-            _blur_response(
-                rgb, depth, self.rays, self._cam, T_o[:3, :3].copy(), T_o[:3, 3].copy(),
-                T_c[:3, :3].copy(), T_c[:3, 3].copy(), self._noise, off, gain,
-                self.sigma_lut(gain), self._gamma_lut, img,
-            )
+            self._blur(rgb, depth, T_w_c, shutter, off, gain, img)
         image = img[..., 0] if img.shape[2] == 1 else img
-        return FrameOutput(image=image, depth_m=depth, label=label, radiance=rgb)
+        return FrameOutput(image=image, depth_m=depth, label=label, radiance=rgb), scene
+
+    @staticmethod
+    def _noise_offset(seed: int) -> int:
+        return int(np.random.default_rng([seed, 22]).integers(0, _NOISE_LEN))
+
+    def _blur(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray,
+        T_w_c: np.ndarray,
+        shutter: tuple[np.ndarray, np.ndarray],
+        off: int,
+        gain: float,
+        img: np.ndarray,
+    ) -> None:
+        T_o = np.linalg.inv(shutter[0]) @ T_w_c
+        T_c = np.linalg.inv(shutter[1]) @ T_w_c
+        _blur_response(
+            rgb, depth, self.rays, self._cam, T_o[:3, :3].copy(), T_o[:3, 3].copy(),
+            T_c[:3, :3].copy(), T_c[:3, 3].copy(), self._noise, off, gain,
+            self.sigma_lut(gain), self._gamma_lut, img,
+        )
+
+    def render_warped(
+        self,
+        T_w_c: np.ndarray,
+        t_s: float,
+        source: FrameOutput,
+        source_scene: np.ndarray,
+        source_rays: np.ndarray,
+        T_w_source: np.ndarray,
+        seed: int = 0,
+        shutter: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[FrameOutput, np.ndarray]:
+        """Render this camera by re-projecting another camera's view (depth-image-based
+        rendering, :mod:`usm_autonomy.sim.view_warp`) and ray-casting only the pixels it does
+        not cover; then this camera's own snow, exposure metering, noise and encoding.
+
+        ``source`` is the other camera's frame at pose ``T_w_source`` with its scene radiance
+        ``source_scene`` (:meth:`render_source`) and pixel rays ``source_rays``. Returns the
+        frame and the hole mask (H, W) uint8 of the ray-cast pixels.
+        """
+        H, W = self.rays.shape[0], self.rays.shape[1]
+        scene = np.empty((H, W, 3), np.float32)
+        depth = np.empty((H, W), np.float32)
+        label = np.empty((H, W), np.int32)
+        hole = np.empty((H, W), np.uint8)
+        R, t = relative_pose(T_w_source, T_w_c)
+        n_holes, _ = warp_view(
+            source_scene, source.depth_m, source.label, source_rays, R, t, self._cam,
+            MAX_SPREAD_PX, scene, depth, label, hole,
+        )
+        rgb = np.empty((H, W, 3), np.float32)
+        if n_holes:
+            self._cast(self.rays, T_w_c, t_s, _NO_SNOW, 1.0, 0, False, mask=hole,
+                       bufs=(rgb, depth, label, scene))
+        lut_t, _ = self.attenuation_luts(max(float(T_w_c[2, 3]), 0.0))
+        opt = self.optics_vector(T_w_c, t_s)
+        gain = self.cam_sec.exposure
+        if self.cam_sec.auto_exposure:
+            # meter the pixels the metering render of :meth:`render` casts (no snow)
+            sub = (slice(None, None, METER_STRIDE), slice(None, None, METER_STRIDE))
+            m_rgb = np.empty(self._rays_meter.shape[:2] + (3,), np.float32)
+            respond_frame(
+                np.ascontiguousarray(scene[sub]), np.ascontiguousarray(depth[sub]),
+                self._rays_meter, lut_t, opt, _NO_SNOW, 1.0, self._noise, 0,
+                self.sigma_lut(1.0), self._gamma_lut, False, m_rgb,
+                np.empty(m_rgb.shape, np.uint8),
+            )
+            gain = self.gain(m_rgb, stride=1)
+        off = self._noise_offset(seed)
+        blur = shutter is not None and self.cam_sec.motion_blur
+        img = np.empty((H, W, 1 if self.cam_sec.color == "mono" else 3), np.uint8)
+        respond_frame(
+            scene, depth, self.rays, lut_t, opt, self._snow(T_w_c, t_s), gain, self._noise,
+            off, self.sigma_lut(gain), self._gamma_lut, not blur, rgb, img,
+        )
+        if blur:
+            assert shutter is not None
+            self._blur(rgb, depth, T_w_c, shutter, off, gain, img)
+        image = img[..., 0] if img.shape[2] == 1 else img
+        return FrameOutput(image=image, depth_m=depth, label=label, radiance=rgb), hole

@@ -395,8 +395,9 @@ class CameraModelSection(Section):
         "full",
         unit="enum",
         description="Resolution: full 644 x 482, half 322 x 241 or quarter 161 x 120 (intrinsics "
-        "scaled). On one core the pool renders at about 1x real time in full, 3.5x in half and "
-        "9x in quarter; seabed scenes at about half those factors (benchmarks/bench_sim.py).",
+        "scaled). On one core of an AMD EPYC VM (right_view 'warp') the pool renders at about "
+        "0.9x real time in full, 3.2x in half and 8x in quarter; the pipe field at about 0.6x, "
+        "1.5x and 4.2x (benchmarks/bench_sim.py).",
     )
     color: Literal["rgb", "mono"] = param(
         "rgb", unit="enum", description="RGB images (Blackfly 13S2C) or single-channel grey."
@@ -436,6 +437,18 @@ class CameraModelSection(Section):
     )
     vignetting: float = param(
         0.25, unit="-", description="Brightness loss at the image corners.", ge=0.0, le=1.0
+    )
+    right_view: Literal["render", "warp"] = param(
+        "warp",
+        unit="enum",
+        description="How the right camera is rendered: 'render' ray-casts it completely like "
+        "the left; 'warp' re-projects the left view's surface radiance through its depth into "
+        "the right camera and ray-casts only the pixels that get no sample (disocclusions, "
+        "depth edges, the image border the left camera does not see, 4-10 % of the pixels), "
+        "then applies the right camera's own water path, snow, exposure, noise and encoding. "
+        "'warp' is 1.1-1.4x faster per stereo pair; its images differ from 'render' by 0.3-1.1 "
+        "grey levels on average (0.5-1.5 % of the radiance, texture resampling), disparities "
+        "by < 0.05 px (usm_autonomy/sim/view_warp.py, benchmarks/bench_sim.py --quality).",
     )
 
 
