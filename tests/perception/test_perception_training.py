@@ -65,3 +65,26 @@ def test_random_crop_clips_and_drops_boxes() -> None:
         assert crop.shape[:2] == CROP_HW
         assert np.all(b[:, [0, 2]] <= CROP_HW[1]) and np.all(b >= 0)
         assert 0 not in c  # the whole-frame box keeps < 40 % of its area
+
+
+def test_warm_start_from_the_shipped_onnx_model_reproduces_it(tmp_path: Path) -> None:
+    """init_from_onnx: the folded convolutions go back into PipeNet (BatchNorm as identity)."""
+    import onnxruntime as ort
+
+    from usm_autonomy.perception.training.train import INPUT_HW, freeze_batchnorm, init_from_onnx
+
+    path = Path(__file__).parents[2] / "usm_autonomy/perception/models/pipe_detector.onnx"
+    model = init_from_onnx(PipeNet(3), path).eval()
+    x = np.random.default_rng(0).random((1, 3, *INPUT_HW), dtype=np.float32)
+    with torch.no_grad():
+        y = model(torch.from_numpy(x)).numpy()
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    y_ref = sess.run(None, {sess.get_inputs()[0].name: x})[0]
+    assert np.abs(y - y_ref).max() < 1e-4 * max(1.0, float(np.abs(y_ref).max()))
+    model.train()
+    freeze_batchnorm(model)
+    with torch.no_grad():  # frozen statistics: training mode gives the same function
+        assert np.abs(model(torch.from_numpy(x)).numpy() - y_ref).max() < 1e-3
+    fresh = PipeNet(3).eval()
+    with torch.no_grad():
+        assert np.abs(fresh(torch.from_numpy(x)).numpy() - y_ref).max() > 0.1
