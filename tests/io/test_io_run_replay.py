@@ -100,6 +100,9 @@ def run_and_replays(tmp_path_factory: pytest.TempPathFactory) -> tuple[Poses, li
     _cli("sim", "export", "--scenario", "pool_lin1", "--out", str(warm), "--format", "euroc",
          "--duration", "1")
     _cli("slam", "run", str(warm / "pool_lin1"), "--out", str(tmp / "warm.tum"))
+    # (and the visual-inertial window's kernel, which 1 s at rest never reaches)
+    subprocess.run([sys.executable, "-c", "from usm_autonomy.slam.vi_factors import warm_up; "
+                    "warm_up()"], check=True, timeout=600)
     _cli("run", "--config", str(cfg_path), "--duration", "4", "--log-format", "json")
     files = sorted(rec_dir.glob("*.mcap"))
     assert len(files) == 1

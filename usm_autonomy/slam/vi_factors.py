@@ -42,6 +42,7 @@ __all__ = [
     "camera_to_body_jacobian",
     "vi_normal_equations",
     "vi_normal_equations_fast",
+    "warm_up",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -393,3 +394,21 @@ def vi_normal_equations_fast(
         float(win.depth_origin_m), 1.0 / win.depth_sigma_m**2, p_bd, H, b, want_system,
     )  # fmt: skip
     return float(cost), (H if want_system else None), (b if want_system else None)
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the window's Numba kernels on a two-keyframe window.
+
+    On a cold Numba cache the first visual-inertial window compiles the kernel (~20 s on a
+    slow core) on the mapping thread, and the tracker waits for it once; tools and tests that
+    need a prompt first window call this beforehand. (Not at the SLAM node's configure: a cold
+    compile would exceed the boot step timeout.)
+    """
+    pim = Preintegrated()
+    pim.integrate(np.zeros((2, 3)), np.tile([0.0, 0.0, -9.81], (2, 1)), np.full(2, 0.008))
+    win = ViWindow([pim], np.zeros((2, 3)), np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 9.81]),
+                   np.eye(3), np.zeros(3), np.array([0.5, 0.5]), 0.5)
+    R = np.tile(np.eye(3), (2, 1, 1))
+    t = np.zeros((2, 3))
+    vi_normal_equations_fast(win, R, t, win.v_w, win.bg0, win.ba0, 1, True)
+    vi_normal_equations_fast(win, R, t, win.v_w, win.bg0, win.ba0, 1, False)
