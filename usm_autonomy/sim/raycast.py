@@ -33,8 +33,8 @@ from usm_autonomy.sim.heightfield_cast import (
 from usm_autonomy.sim.textures import mip_level, sample_caustic, sample_texture
 
 __all__ = [
-    "cast_frame", "encode_signal", "bin_snow", "snow_at", "tile_size", "OPT", "OPTICS_LEN",
-    "TILE_PX", "TILE_MAX", "LUT_STEP",
+    "cast_frame", "encode_signal", "encode_pixel", "bin_snow", "snow_at", "tile_size", "OPT",
+    "OPTICS_LEN", "TILE_PX", "TILE_MAX", "LUT_STEP",
 ]
 
 TILE_PX = 16
@@ -201,6 +201,25 @@ def encode_signal(x, n, sigma_lut, gamma_lut):
     i = min(int(s * LUT_STEP), 4095)
     s = min(max(s + sigma_lut[i] * n, 0.0), 255.0)
     return gamma_lut[int(s * LUT_STEP)]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def encode_pixel(out_img, v, u, r, g, b, gain, noise, nidx, sigma_lut, gamma_lut, mono):
+    """Gain, noise (three draws from ``noise`` at ``nidx``, wrapping), gamma and quantisation of
+    one pixel into ``out_img[v, u]`` (grey from the encoded RGB when ``mono``); returns the next
+    noise index."""
+    if nidx + 3 > noise.shape[0]:
+        nidx = 0
+    e_r = encode_signal(r * gain, noise[nidx], sigma_lut, gamma_lut)
+    e_g = encode_signal(g * gain, noise[nidx + 1], sigma_lut, gamma_lut)
+    e_b = encode_signal(b * gain, noise[nidx + 2], sigma_lut, gamma_lut)
+    if mono:
+        out_img[v, u, 0] = np.uint8(min(0.299 * e_r + 0.587 * e_g + 0.114 * e_b + 0.5, 255.0))
+    else:
+        out_img[v, u, 0] = np.uint8(min(e_r + 0.5, 255.0))
+        out_img[v, u, 1] = np.uint8(min(e_g + 0.5, 255.0))
+        out_img[v, u, 2] = np.uint8(min(e_b + 0.5, 255.0))
+    return nidx + 3
 
 
 @numba.njit(cache=True, nogil=True)
@@ -763,16 +782,5 @@ def cast_frame(
             out_rgb[v, u, 2] = b_l
             out_label[v, u] = label
             if encode:
-                if nidx + 3 > n_noise:
-                    nidx = 0
-                e_r = encode_signal(r_l * gain, noise[nidx], sigma_lut, gamma_lut)
-                e_g = encode_signal(g_l * gain, noise[nidx + 1], sigma_lut, gamma_lut)
-                e_b = encode_signal(b_l * gain, noise[nidx + 2], sigma_lut, gamma_lut)
-                nidx += 3
-                if mono:
-                    yv = 0.299 * e_r + 0.587 * e_g + 0.114 * e_b
-                    out_img[v, u, 0] = np.uint8(min(yv + 0.5, 255.0))
-                else:
-                    out_img[v, u, 0] = np.uint8(min(e_r + 0.5, 255.0))
-                    out_img[v, u, 1] = np.uint8(min(e_g + 0.5, 255.0))
-                    out_img[v, u, 2] = np.uint8(min(e_b + 0.5, 255.0))
+                nidx = encode_pixel(out_img, v, u, r_l, g_l, b_l, gain, noise, nidx, sigma_lut,
+                                    gamma_lut, mono)

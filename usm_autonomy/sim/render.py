@@ -30,7 +30,7 @@ from scipy.ndimage import gaussian_filter
 from usm_autonomy.sim.camera_model import PinholeRadtan
 from usm_autonomy.sim.heightfield_cast import FAST_MATH
 from usm_autonomy.sim.optics import WaterOptics
-from usm_autonomy.sim.raycast import LUT_STEP, OPT, OPTICS_LEN, cast_frame, encode_signal
+from usm_autonomy.sim.raycast import LUT_STEP, OPT, OPTICS_LEN, cast_frame, encode_pixel
 from usm_autonomy.sim.scenarios import CameraModelSection
 from usm_autonomy.sim.textures import TEX_CAUSTIC
 from usm_autonomy.sim.view_warp import MAX_SPREAD_PX, relative_pose, respond_frame, warp_view
@@ -145,18 +145,7 @@ def _blur_response(
                 r = 0.2 * acc_r
                 g = 0.2 * acc_g
                 b = 0.2 * acc_b
-            if idx + 3 > n_noise:
-                idx = 0
-            e_r = encode_signal(r * gain, noise[idx], sigma_lut, gamma_lut)
-            e_g = encode_signal(g * gain, noise[idx + 1], sigma_lut, gamma_lut)
-            e_b = encode_signal(b * gain, noise[idx + 2], sigma_lut, gamma_lut)
-            idx += 3
-            if mono:
-                out[v, u, 0] = np.uint8(min(0.299 * e_r + 0.587 * e_g + 0.114 * e_b + 0.5, 255.0))
-            else:
-                out[v, u, 0] = np.uint8(min(e_r + 0.5, 255.0))
-                out[v, u, 1] = np.uint8(min(e_g + 0.5, 255.0))
-                out[v, u, 2] = np.uint8(min(e_b + 0.5, 255.0))
+            idx = encode_pixel(out, v, u, r, g, b, gain, noise, idx, sigma_lut, gamma_lut, mono)
 
 
 class Renderer:

@@ -39,7 +39,7 @@ import numba
 import numpy as np
 
 from usm_autonomy.sim.heightfield_cast import FAST_MATH
-from usm_autonomy.sim.raycast import _smooth, bin_snow, encode_signal, snow_at, tile_size
+from usm_autonomy.sim.raycast import _smooth, bin_snow, encode_pixel, snow_at, tile_size
 
 __all__ = ["warp_view", "respond_frame", "relative_pose", "view_difference", "MAX_SPREAD_PX"]
 
@@ -378,19 +378,8 @@ def respond_frame(scene, depth, rays, lut_t, optics, snow, gain, noise, noise_of
             out_rgb[v, u, 1] = g_l
             out_rgb[v, u, 2] = b_l
             if encode:
-                if nidx + 3 > n_noise:
-                    nidx = 0
-                e_r = encode_signal(r_l * gain, noise[nidx], sigma_lut, gamma_lut)
-                e_g = encode_signal(g_l * gain, noise[nidx + 1], sigma_lut, gamma_lut)
-                e_b = encode_signal(b_l * gain, noise[nidx + 2], sigma_lut, gamma_lut)
-                nidx += 3
-                if mono:
-                    yv = 0.299 * e_r + 0.587 * e_g + 0.114 * e_b
-                    out_img[v, u, 0] = np.uint8(min(yv + 0.5, 255.0))
-                else:
-                    out_img[v, u, 0] = np.uint8(min(e_r + 0.5, 255.0))
-                    out_img[v, u, 1] = np.uint8(min(e_g + 0.5, 255.0))
-                    out_img[v, u, 2] = np.uint8(min(e_b + 0.5, 255.0))
+                nidx = encode_pixel(out_img, v, u, r_l, g_l, b_l, gain, noise, nidx, sigma_lut,
+                                    gamma_lut, mono)
 
 
 def view_difference(

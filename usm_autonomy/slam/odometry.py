@@ -360,7 +360,28 @@ class StereoOdometry:
             and self.cfg.local_mapping.inertial_factors
         )
 
-    def _kf_inertial(self, t_ns: int, R_wc: FloatArray, p_wc: FloatArray) -> tuple[
+    @property
+    def _g_w(self) -> FloatArray:
+        """Gravity in the (z-down) map frame of the inertial modes."""
+        return np.array([0.0, 0.0, self.cfg.gravity_m_s2])
+
+    @classmethod
+    def _covering(
+        cls, buf: deque[tuple[int, FloatArray, FloatArray]], t0: int, t1: int
+    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """The samples held over ``[t0, t1)`` when they cover >= 90 % of it, else None."""
+        w, a, dt = cls._samples_between(buf, t0, t1)
+        return (w, a, dt) if dt.size and dt.sum() > 0.9 * (t1 - t0) * 1e-9 else None
+
+    def _propagate_velocity(
+        self, v_w: FloatArray, kf: KeyframeObs, imu: tuple[FloatArray, FloatArray, FloatArray]
+    ) -> FloatArray:
+        """A keyframe's velocity carried over ``imu`` with the current biases (eq. 38)."""
+        pim = Preintegrated(self._bg, self._ba)
+        pim.integrate(*imu)
+        return v_w + self._g_w * pim.dt_s + (kf.R_wc @ self.cam.R_bc.T) @ pim.dv
+
+    def _kf_inertial(self, t_ns: int) -> tuple[
         tuple[FloatArray, FloatArray, FloatArray] | None, FloatArray | None
     ]:
         """IMU samples since the previous keyframe of the local map and a velocity guess."""
@@ -369,15 +390,10 @@ class StereoOdometry:
         prev = self.local_map.kfs[self.local_map.order[-1]] if self.local_map.order else None
         if prev is None:
             return None, self._v_m.copy()
-        w, a, dt = self._imu_between(prev.t_ns, t_ns)
-        imu = (w, a, dt) if dt.size and dt.sum() > 0.9 * (t_ns - prev.t_ns) * 1e-9 else None
+        imu = self._covering(self._imu, prev.t_ns, t_ns)
         if imu is None or prev.v_w is None:
             return imu, self._v_m.copy()
-        pim = Preintegrated(self._bg, self._ba)
-        pim.integrate(*imu)
-        R_wb_i = prev.R_wc @ self.cam.R_bc.T
-        g = np.array([0.0, 0.0, self.cfg.gravity_m_s2])
-        return imu, prev.v_w + g * pim.dt_s + R_wb_i @ pim.dv
+        return imu, self._propagate_velocity(prev.v_w, prev, imu)
 
     @staticmethod
     def _samples_between(
@@ -385,11 +401,18 @@ class StereoOdometry:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Samples held over ``[t0, t1)``: each sample holds until the next one, so the one
         before ``t0`` covers the start of the interval (clipped to ``t0``)."""
-        s = [x for x in buf if t0 <= x[0] < t1]
-        before = [x for x in buf if x[0] < t0]
+        s: list[tuple[int, FloatArray, FloatArray]] = []
+        last_before: tuple[int, FloatArray, FloatArray] | None = None
+        for x in buf:  # one pass: the stamps are increasing
+            if x[0] < t0:
+                last_before = x
+            elif x[0] < t1:
+                s.append(x)
+            else:
+                break
         starts_late = not s or s[0][0] > t0
-        if before and starts_late and t0 - before[-1][0] < 50_000_000:  # not across a gap
-            s.insert(0, (t0, before[-1][1], before[-1][2]))
+        if last_before is not None and starts_late and t0 - last_before[0] < 50_000_000:
+            s.insert(0, (t0, last_before[1], last_before[2]))  # not across a gap
         if not s:
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
         ts = np.array([x[0] for x in s] + [t1], dtype=np.int64)
@@ -480,7 +503,7 @@ class StereoOdometry:
         self.keyframes.append(Keyframe(t_ns, self.n_keyframes, T, pids))
         if self.cfg.local_mapping.enabled:
             disp = np.full(f_ids.size, np.nan) if disparity_px is None else disparity_px
-            imu, v_w = self._kf_inertial(t_ns, T[:3, :3], T[:3, 3])
+            imu, v_w = self._kf_inertial(t_ns)
             kf_obs = KeyframeObs(
                 self.n_keyframes, t_ns, T[:3, :3].copy(), T[:3, 3].copy(), pids,
                 uv[in_map].copy(), uv[in_map, 0] - disp[in_map], imu, v_w,
@@ -511,7 +534,7 @@ class StereoOdometry:
         ctx = None
         if self._vi_ready:
             ctx = InertialContext(
-                np.array([0.0, 0.0, self.cfg.gravity_m_s2]), self.cam.R_bc, self.cam.p_bc,
+                self._g_w, self.cam.R_bc, self.cam.p_bc,
                 self._bg.copy(), self._ba.copy(), self._depth_origin_m,
                 p_b_depth=np.asarray(self.cfg.depth_sensor_p_b, dtype=np.float64),
             )  # fmt: skip
@@ -570,13 +593,8 @@ class StereoOdometry:
             return None
         if kf.t_ns >= self._last_t_ns:
             return v_kf.copy()
-        w, a, dt = self._imu_between(kf.t_ns, self._last_t_ns)
-        if not dt.size or dt.sum() < 0.9 * (self._last_t_ns - kf.t_ns) * 1e-9:
-            return None
-        pim = Preintegrated(self._bg, self._ba)
-        pim.integrate(w, a, dt)
-        g = np.array([0.0, 0.0, self.cfg.gravity_m_s2])
-        return v_kf + g * pim.dt_s + (kf.R_wc @ self.cam.R_bc.T) @ pim.dv
+        imu = self._covering(self._imu, kf.t_ns, self._last_t_ns)
+        return None if imu is None else self._propagate_velocity(v_kf, kf, imu)
 
     @staticmethod
     def _median_depth(p_w: FloatArray, R_wc: FloatArray, p_wc: FloatArray) -> float:
@@ -696,10 +714,10 @@ class StereoOdometry:
         kfs = self._vi_kfs[-40:]
         pims = []
         for (t0, _, _), (t1, _, _) in zip(kfs[:-1], kfs[1:], strict=True):
-            w, a, dt = self._samples_between(self._imu_hist, t0, t1)
+            imu = self._covering(self._imu_hist, t0, t1)
             pim = Preintegrated()
-            if dt.size and dt.sum() > 0.9 * (t1 - t0) * 1e-9:
-                pim.integrate(w, a, dt)
+            if imu is not None:
+                pim.integrate(*imu)
             pims.append(pim)
         gaps = [k for k, p in enumerate(pims) if p.dt_s <= 0.0]
         if gaps:  # start after the last interval without IMU samples
@@ -757,9 +775,7 @@ class StereoOdometry:
             # between the keyframes it used
             kf_obs.v_w = v_at.get(kf_obs.t_ns)
             if prev_t is not None and kf_obs.v_w is not None:
-                w, a, dt = self._samples_between(self._imu_hist, prev_t, kf_obs.t_ns)
-                ok = dt.size and dt.sum() > 0.9 * (kf_obs.t_ns - prev_t) * 1e-9
-                kf_obs.imu = (w, a, dt) if ok else None
+                kf_obs.imu = self._covering(self._imu_hist, prev_t, kf_obs.t_ns)
             prev_t = kf_obs.t_ns
         if self.local_map.order:
             self._anchor_depth(self.local_map.kfs[self.local_map.order[-1]])
@@ -820,7 +836,7 @@ class StereoOdometry:
         if frame_pim is not None and self._v_wb is not None and self._vi_ready:
             # the window's velocity propagated with the IMU predicts the position (eq. 38)
             R_wb, p_wb = self._body_pose()
-            g = np.array([0.0, 0.0, self.cfg.gravity_m_s2])
+            g = self._g_w
             T = frame_pim.dt_s
             p_wb_j = p_wb + self._v_wb * T + 0.5 * g * T * T + R_wb @ frame_pim.dp
             v_next = self._v_wb + g * T + R_wb @ frame_pim.dv
