@@ -13,6 +13,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from usm_autonomy.perception.preprocess import area_resize
+
 __all__ = ["iou_matrix", "nms", "Letterbox", "letterbox", "clip_boxes"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -101,13 +103,16 @@ class Letterbox:
 def letterbox(
     image: npt.NDArray[np.uint8], dst_hw: tuple[int, int], pad_value: int = 114
 ) -> tuple[npt.NDArray[np.uint8], Letterbox]:
-    """Resize keeping the aspect ratio and pad (centred) to ``dst_hw``."""
+    """Resize keeping the aspect ratio (area resampling when shrinking) and pad (centred) to
+    ``dst_hw``."""
     h, w = image.shape[:2]
     dh, dw = dst_hw
     scale = min(dh / h, dw / w)
     nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
-    resized = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA if scale < 1 else
-                         cv2.INTER_LINEAR)
+    if scale < 1:  # area resampling (OpenCV's INTER_AREA, ~4x faster for this factor)
+        resized = area_resize(image, (nh, nw))
+    else:
+        resized = np.asarray(cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR), np.uint8)
     pad_y, pad_x = (dh - nh) // 2, (dw - nw) // 2
     out = np.full((dh, dw) + image.shape[2:], pad_value, dtype=np.uint8)
     out[pad_y:pad_y + nh, pad_x:pad_x + nw] = resized

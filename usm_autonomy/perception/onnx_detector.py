@@ -29,8 +29,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from usm_autonomy.perception.boxes import letterbox, nms
+from usm_autonomy.perception.boxes import Letterbox, letterbox, nms
 from usm_autonomy.perception.detector import CLASS_NAMES, DetectionSet, validate_image
+from usm_autonomy.perception.preprocess import letterbox_blob
 
 __all__ = [
     "LAYOUT",
@@ -172,7 +173,13 @@ class OnnxDetector:
 
     def preprocess(self, image_bgr: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32],
                                                                      object]:
-        """Letterbox, BGR -> RGB, HWC -> CHW, scale to [0, 1]."""
+        """Letterbox, BGR -> RGB, HWC -> CHW, scale to [0, 1] (one pass when shrinking:
+        :func:`letterbox_blob`, the same values as these steps one by one)."""
+        fused = letterbox_blob(image_bgr, self.input_hw)
+        if fused is not None:
+            blob_f, scale, pad_x, pad_y = fused
+            return blob_f, Letterbox(scale, float(pad_x), float(pad_y),
+                                     (image_bgr.shape[0], image_bgr.shape[1]), self.input_hw)
         boxed, lb = letterbox(image_bgr, self.input_hw)
         rgb = cv2.cvtColor(boxed, cv2.COLOR_BGR2RGB)
         blob = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32)
