@@ -211,7 +211,7 @@ async def test_slam_node_publishes_odometry_and_states() -> None:
     from usm_autonomy.core.clock import SimClock
     from usm_autonomy.core.messages import ImuSample, StereoFrame
     from usm_autonomy.core.node import NodeContext, WorkerPool
-    from usm_autonomy.core.topics import IMU, ODOMETRY, SLAM_STATE, STEREO
+    from usm_autonomy.core.topics import IMU, KEYFRAME, MAP_POINTS, ODOMETRY, SLAM_STATE, STEREO
     from usm_autonomy.slam.node import SlamNode
 
     bus = Bus()
@@ -219,6 +219,8 @@ async def test_slam_node_publishes_odometry_and_states() -> None:
     node = SlamNode(NodeContext(bus, SimClock(0), pool), CAM, OdometryConfig(mode="stereo"))
     states = bus.subscribe(SLAM_STATE)
     odo_sub = bus.subscribe(ODOMETRY)
+    kf_sub = bus.subscribe(KEYFRAME)
+    pts_sub = bus.subscribe(MAP_POINTS)
     task = asyncio.create_task(node.run())
     try:
         for k, (t_ns, _, _, left, right) in enumerate(_sequence(6)):
@@ -236,3 +238,17 @@ async def test_slam_node_publishes_odometry_and_states() -> None:
     assert seen[:2] == [SlamStatus.INITIALISING, SlamStatus.TRACKING]
     assert seen[-1] is SlamStatus.LOST and node.errors == 1
     assert bus.latest(ODOMETRY) is not None and node.frames == 7
+    # keyframes go out with the left image and their map points (what section 16.2 votes on)
+    kfs = kf_sub.drain()
+    pts = pts_sub.drain()
+    assert kfs and len(pts) == len(kfs)
+    frames = {t: left for t, _, _, left, _ in _sequence(6)}
+    for kf, mp in zip(kfs, pts, strict=True):
+        assert kf.image is not None and np.array_equal(kf.image, frames[kf.t_ns])
+        assert kf.T_map_cam.shape == (4, 4) and np.allclose(kf.T_map_cam[3], [0, 0, 0, 1])
+        assert mp.t_ns == kf.t_ns and len(mp.ids) > 20
+        assert set(mp.ids.tolist()) <= set(kf.point_ids.tolist())
+        assert mp.p_m.shape == (len(mp.ids), 3) and np.all(np.isfinite(mp.p_m))
+        # the points lie in front of the keyframe's camera
+        R, c = kf.T_map_cam[:3, :3], kf.T_map_cam[:3, 3]
+        assert np.all((mp.p_m - c) @ R[:, 2] > 0.0)

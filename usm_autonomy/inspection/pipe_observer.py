@@ -247,7 +247,9 @@ class PipeObserverNode(Node):
         from usm_autonomy.sim.topics import TRUTH_FRAME
 
         dets_sub = self.ctx.bus.subscribe(DETECTIONS) if self.source == "detector" else None
-        pending: dict[int, Detections] = {}
+        # detections keyed by (frame seq, stamp): keyframe detections (seq = keyframe id)
+        # never match another frame
+        pending: dict[tuple[int, int], Detections] = {}
         n = 0
         async for fr in self.ctx.bus.subscribe(TRUTH_FRAME):
             n += 1
@@ -257,18 +259,19 @@ class PipeObserverNode(Node):
                 dets = DetectionSet(fr.boxes_px, fr.class_ids, np.ones(len(fr.class_ids)))
                 src = "truth_frame"
             else:
+                key = (fr.seq, fr.t_ns)
                 for d in dets_sub.drain():
-                    pending[d.frame_seq] = d
-                msg = pending.pop(fr.seq, None)
+                    pending[(d.frame_seq, d.t_ns)] = d
+                msg = pending.pop(key, None)
                 for _ in range(20):  # the detector may still be working on this frame
                     if msg is not None:
                         break
                     await asyncio.sleep(0.01)
                     for d in dets_sub.drain():
-                        pending[d.frame_seq] = d
-                    msg = pending.pop(fr.seq, None)
-                for s in [s for s in pending if s < fr.seq]:
-                    del pending[s]
+                        pending[(d.frame_seq, d.t_ns)] = d
+                    msg = pending.pop(key, None)
+                for k in [k for k in pending if k[1] < fr.t_ns]:
+                    del pending[k]
                 if msg is None:
                     continue
                 dets = DetectionSet.from_message(msg)

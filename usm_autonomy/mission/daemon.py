@@ -52,6 +52,8 @@ BUILTIN_FACTORIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("mission", "usm_autonomy.mission.pipe_inspection:mission_nodes", ("sim",)),
     ("exploration", "usm_autonomy.mission.exploration_mission:exploration_nodes", ("sim",)),
     ("slam", "usm_autonomy.slam.node:slam_nodes", ("sim", "hardware", "replay")),
+    ("semantic", "usm_autonomy.perception.semantic_node:semantic_nodes",
+     ("sim", "hardware", "replay")),
     ("planning", "usm_autonomy.planning.node:planning_nodes", ("sim", "hardware", "replay")),
     ("control", "usm_autonomy.control.node:control_nodes", ("sim", "hardware", "replay")),
     ("report", "usm_autonomy.mission.report:report_nodes", ("sim", "hardware")),

@@ -75,6 +75,9 @@ class SemanticMap:
         self.keyframes: dict[int, KeyframeRecord] = {}
         self._points: dict[int, _Point] = {}
 
+    def __contains__(self, point_id: object) -> bool:
+        return point_id in self._points
+
     def __len__(self) -> int:
         return len(self._points)
 

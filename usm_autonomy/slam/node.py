@@ -4,8 +4,11 @@ A thin shell around :class:`~usm_autonomy.slam.odometry.StereoOdometry`: IMU and
 pressure-depth samples are buffered on the event loop and handed to the core just before each
 frame, the frame itself is tracked in a worker thread (the Numba kernels release the GIL), and
 the node publishes ``slam/odometry`` for every tracked frame and ``slam/state`` on every status
-change. Nothing raises out of the node: a failing frame is reported as degraded health and a
-``lost`` state.
+change. Every new keyframe is published on ``slam/keyframe`` (left-camera pose, observed map
+point ids and the colour left image, rectified like the tracked one, for perception) and its map
+points with their current positions on ``slam/map_points``: what the semantic map of section
+16.2 votes on. Nothing raises out of the node: a failing frame is reported as degraded health
+and a ``lost`` state.
 
 With a :class:`~usm_autonomy.slam.loop.closer.LoopCloser` every keyframe also goes to loop
 closing (its own thread); the published pose is then the odometry pose in the loop-corrected
@@ -31,7 +34,16 @@ from usm_autonomy.core.messages import (
     StereoFrame,
 )
 from usm_autonomy.core.node import Node, NodeContext
-from usm_autonomy.core.topics import DEPTH, EVENTS, IMU, ODOMETRY, SLAM_STATE, STEREO
+from usm_autonomy.core.topics import (
+    DEPTH,
+    EVENTS,
+    IMU,
+    KEYFRAME,
+    MAP_POINTS,
+    ODOMETRY,
+    SLAM_STATE,
+    STEREO,
+)
 from usm_autonomy.slam.frontend import StereoRectifier
 from usm_autonomy.slam.odometry import FrameResult, OdometryConfig, StereoCamera, StereoOdometry
 
@@ -129,9 +141,9 @@ class SlamNode(Node):
     def _corrected(self, odom: Any) -> Any:
         """The odometry message moved into the loop-corrected map frame (unchanged until a loop
         or merge has corrected the map: bit-identical to the odometry, hence replayable)."""
-        if self.loop is None or not any(e.kind in ("loop", "merge") for e in self.loop.events):
+        M = self._map_from_odom()
+        if M is None:
             return odom
-        M = self.loop.map_from_odom()[0]
         R = M[:3, :3] @ quat_to_rot(np.asarray(odom.q_wb))
         return replace(odom, p_m=M[:3, :3] @ odom.p_m + M[:3, 3], q_wb=rot_to_quat(R),
                        v_m_s=M[:3, :3] @ odom.v_m_s)
@@ -164,8 +176,33 @@ class SlamNode(Node):
             self._tracking.set()
         if res.status in (SlamStatus.TRACKING, SlamStatus.INITIALISING):
             self.ctx.bus.publish(ODOMETRY, self._corrected(self.odo.odometry(frame.t_ns)))
+            if res.is_keyframe and self.odo.keyframes:
+                self._publish_keyframe(frame)
         self._publish_loop_events()
         return res
+
+    def _map_from_odom(self) -> np.ndarray | None:
+        """The loop closer's correction of the odometry map frame (None until it has one)."""
+        if self.loop is None or not any(e.kind in ("loop", "merge") for e in self.loop.events):
+            return None
+        return np.asarray(self.loop.map_from_odom()[0], np.float64)
+
+    def _publish_keyframe(self, frame: StereoFrame) -> None:
+        """The newest keyframe (with the frame's colour left image) and its map points."""
+        kf = self.odo.keyframes[-1]
+        pts = self.odo.map_points(frame.t_ns, kf.point_ids)
+        T = kf.T_map_cam
+        M = self._map_from_odom()
+        if M is not None:
+            T = M @ T
+            pts = replace(pts, p_m=pts.p_m @ M[:3, :3].T + M[:3, 3])
+        image = frame.left
+        if self.rectifier is not None and not self.rectifier.identity:
+            import cv2
+
+            image = np.asarray(cv2.remap(image, *self.rectifier.map0, cv2.INTER_LINEAR), np.uint8)
+        self.ctx.bus.publish(KEYFRAME, replace(kf, T_map_cam=T, image=image))
+        self.ctx.bus.publish(MAP_POINTS, pts)
 
     async def stop(self) -> None:
         if self.loop is not None:

@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from usm_autonomy.core.geometry import rot_to_quat
-from usm_autonomy.core.messages import Keyframe, Odometry, SlamState, SlamStatus
+from usm_autonomy.core.messages import Keyframe, MapPoints, Odometry, SlamState, SlamStatus
 from usm_autonomy.slam.frontend import (
     FrontendConfig,
     StereoFeatures,
@@ -945,3 +945,10 @@ class StereoOdometry:
         """The current :class:`Odometry` message (body pose in ``frame_id``)."""
         R_wb, p_wb = self._body_pose()
         return Odometry(t_ns, self.frame_id, p_wb.copy(), rot_to_quat(R_wb), self._v_m.copy())
+
+    def map_points(self, t_ns: int, point_ids: npt.ArrayLike) -> MapPoints:
+        """The :class:`MapPoints` message of the given map points (those still in the map),
+        at their current (bundle-adjusted) positions in ``frame_id``."""
+        ids = [int(i) for i in np.asarray(point_ids, np.int64).reshape(-1) if int(i) in self._map]
+        p = np.array([self._map[i] for i in ids], np.float64).reshape(-1, 3)
+        return MapPoints(t_ns, self.frame_id, np.asarray(ids, np.int64), p)
