@@ -104,3 +104,31 @@ async def test_daemon_factory_builds_the_semantic_map_only_with_slam() -> None:
         assert semantic_nodes(idle, ctx) == []
     finally:
         workers.shutdown()
+
+
+async def test_a_new_slam_map_starts_a_new_semantic_map() -> None:
+    from usm_autonomy.core.messages import SlamState, SlamStatus
+    from usm_autonomy.core.topics import SLAM_STATE
+
+    rng = np.random.default_rng(3)
+    pts, is_pipe, ids = _scene(rng)
+    bus = Bus()
+    workers = WorkerPool(1)
+    node = SemanticMapNode(NodeContext(bus=bus, clock=SimClock(), workers=workers), K, HW)
+    task = asyncio.create_task(node.run())
+    await asyncio.sleep(0)
+    try:
+        T = _down_camera(0.0, 0.0)
+        bus.publish(SLAM_STATE, SlamState(900, SlamStatus.INITIALISING, "map started"))
+        bus.publish(KEYFRAME, Keyframe(1000, 0, T, ids))
+        bus.publish(MAP_POINTS, MapPoints(1000, "map", ids, pts))
+        bus.publish(DETECTIONS, _boxes_for(T, pts[is_pipe], rng).to_message(1000, 0, "test"))
+        await _settle(bus)
+        assert node.maps == 1 and len(node.voter.map) == len(ids)  # the first map: no reset
+        bus.publish(SLAM_STATE, SlamState(5000, SlamStatus.LOST, "too few points"))
+        bus.publish(SLAM_STATE, SlamState(6000, SlamStatus.INITIALISING, "map started"))
+        await _settle(bus)
+        assert node.maps == 2 and len(node.voter.map) == 0 and node.voter.n_keyframes == 0
+    finally:
+        task.cancel()
+        workers.shutdown()

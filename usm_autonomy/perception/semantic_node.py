@@ -10,7 +10,9 @@ points it observes; points that appear later are voted retroactively by the stor
 they project into. After every keyframe the node publishes the labelled cloud on
 ``perception/semantic_map`` and, from the pipe-labelled points the recent keyframes observe,
 the RANSAC pipe axis ahead of the vehicle on ``perception/pipe_axis`` (polyline with standard
-errors, direction and its uncertainty) for the inspection planner.
+errors, direction and its uncertainty) for the inspection planner. When SLAM starts a new map
+(``slam/state`` initialising after a lost track), the semantic map starts anew too: the new
+map's frame is not the old one's.
 
 The pipe observer (``inspection/pipe_observer.py``) is the other producer of a semantic map:
 it votes depth-image points of every n-th frame at the frame pose (the simulator's, or the
@@ -28,9 +30,16 @@ import numpy as np
 import numpy.typing as npt
 
 from usm_autonomy.core.bus import Latest, Topic
-from usm_autonomy.core.messages import Detections, FloatArray, HealthLevel, Keyframe, MapPoints
+from usm_autonomy.core.messages import (
+    Detections,
+    FloatArray,
+    HealthLevel,
+    Keyframe,
+    MapPoints,
+    SlamStatus,
+)
 from usm_autonomy.core.node import Node, NodeContext
-from usm_autonomy.core.topics import DETECTIONS, KEYFRAME, MAP_POINTS
+from usm_autonomy.core.topics import DETECTIONS, KEYFRAME, MAP_POINTS, SLAM_STATE
 from usm_autonomy.perception.detector import DetectionSet
 from usm_autonomy.perception.keyframe_voting import KeyframeVoter
 
@@ -65,8 +74,11 @@ class SemanticMapNode(Node):
     def __init__(self, ctx: NodeContext, K: npt.ArrayLike, hw: tuple[int, int],
                  frame_id: str = "map", **voter: Any) -> None:
         super().__init__(ctx)
+        self._voter_args = (K, hw, voter)
         self.voter = KeyframeVoter(K, hw, **voter)
         self.frame_id = frame_id
+        self._state_sub = ctx.bus.subscribe(SLAM_STATE)
+        self.maps = 1
         self._kf_sub = ctx.bus.subscribe(KEYFRAME)
         self._pts_sub = ctx.bus.subscribe(MAP_POINTS)
         self._det_sub = ctx.bus.subscribe(DETECTIONS)
@@ -84,6 +96,17 @@ class SemanticMapNode(Node):
             self._dets.popitem(last=False)
         return out
 
+    async def _collect_states(self) -> None:
+        async for st in self._state_sub:
+            if st.status is SlamStatus.INITIALISING and self.voter.n_keyframes:
+                # SLAM started a new map in a new frame: so does the semantic map
+                K, hw, kw = self._voter_args
+                self.voter = KeyframeVoter(K, hw, **kw)
+                self.maps += 1
+                for t in [t for t in self._waiting if t < st.t_ns]:
+                    del self._waiting[t]
+                self.log.info("SLAM started a new map: semantic map %d", self.maps)
+
     async def _collect_points(self) -> None:
         async for msg in self._pts_sub:
             self.voter.add_points(msg.ids, msg.p_m)
@@ -97,7 +120,8 @@ class SemanticMapNode(Node):
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
         tasks = [loop.create_task(self._collect_points()),
-                 loop.create_task(self._collect_detections())]
+                 loop.create_task(self._collect_detections()),
+                 loop.create_task(self._collect_states())]
         try:
             async for kf in self._kf_sub:
                 self._waiting[kf.t_ns] = kf
