@@ -5,8 +5,11 @@ Per frame (thesis section 8.1.4, with optical-flow tracking instead of per-frame
 1. track the previous left features into the new left image with pyramidal Lucas-Kanade
    (seeded by a predicted position when the caller has one, e.g. from the IMU);
 2. when fewer than ``refill_ratio * n_features`` survive, detect FAST corners (threshold
-   ``fast_min``; the score prefers corners above ``fast_init``, the thesis's 15/25, section
-   9.1.3) and fill the grid cells that are below their quota (section 8.1.4 distribution);
+   ``fast_min``; the score prefers corners above ``fast_init``) and fill the grid cells that
+   are below their quota (section 8.1.4 distribution). The thesis's thresholds were 15/25
+   (section 9.1.3); ``fast_min`` is 7 (ORB-SLAM's minimum) because on the turbid pipe_field
+   seabed 15 leaves ~30 stereo points and the track is lost in 145 of 750 survey frames
+   (31 with 7); three pool sequences re-run stay within the table's spread (RESULTS.md);
 3. match every left feature along its rectified row in the right image by ZNCC with parabolic
    sub-pixel peak (one Numba kernel), then refine with a one-level Lucas-Kanade step seeded by
    that match (removes the parabola's pixel-locking bias), giving disparity and ``Z = f b / d``.
@@ -51,7 +54,7 @@ class FrontendConfig:
     grid_cols: int = 8
     grid_rows: int = 6
     fast_init: int = 25
-    fast_min: int = 15
+    fast_min: int = 7
     min_distance_px: int = 12
     refill_ratio: float = 0.8
     klt_window_px: int = 15
