@@ -28,7 +28,7 @@ def test_detector_labels_the_pipe_in_the_simulated_field() -> None:
 @pytest.mark.slow
 def test_slam_map_points_are_labelled_along_the_pipe() -> None:
     # the stereo odometry on the rendered pairs, its keyframes voted by the semantic map core;
-    # 9.6 m of pipe (the first 2.6 m the seabed gives too few stereo points to start a map)
+    # 9.6 m of pipe
     r = survey(300, "detector", "slam", step_m=0.032)
     assert r["keyframes"] >= 30 and r["alignment_rmse_m"] < 0.3
     assert r["pipe_points"] >= 50

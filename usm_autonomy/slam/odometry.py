@@ -100,7 +100,10 @@ class OdometryConfig:
     """Odometry parameters."""
 
     mode: Mode = "stereo_inertial"
-    min_init_points: int = 50
+    #: a stereo map starts with this many triangulated points (30: the turbid pipe_field seabed
+    #: gives 30-45 in its first metres, the pool hundreds)
+    min_stereo_init_points: int = 30
+    min_init_points: int = 50  # two-view (mono) initialisation
     min_inliers: int = 15
     kf_min_points: int = 50
     kf_ratio: float = 0.6  # thesis 0.9 (with local BA); fewer keyframes drift less here
@@ -622,11 +625,11 @@ class StereoOdometry:
         self._first_obs.clear()
         self._reset_local_map()
         n = self._triangulate_new(f)
-        if n < self.cfg.min_init_points:
+        if n < self.cfg.min_stereo_init_points:
             self._map.clear()
             if self.status is not SlamStatus.LOST:
                 self.status = SlamStatus.NOT_INITIALISED
-            self.reason = f"only {n} stereo points (< {self.cfg.min_init_points})"
+            self.reason = f"only {n} stereo points (< {self.cfg.min_stereo_init_points})"
             return self._result(t_ns, 0, False)
         self.status = SlamStatus.INITIALISING
         self.reason = f"map started with {n} points"
