@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from usm_autonomy.io import cdr
@@ -131,6 +132,13 @@ def test_telemetry_authenticated_command_and_refused_peers(
     for user, password in (("viewer", "wrong"), (None, None)):
         with pytest.raises(MonitorError, match="no Zenoh peer"):
             open_client(client_config([v.endpoint], user, password), wait_s=1.5)
+    # the map query answers the labelled semantic map (PointCloud2 with label and certainty)
+    maps = [r for r in viewer.get(KS.query_map, timeout=2.0) if r.ok is not None]
+    assert maps and "sensor_msgs/msg/PointCloud2" in str(maps[0].ok.encoding)
+    pc = cdr.typestore().deserialize_cdr(maps[0].ok.payload.to_bytes(), cdr.POINTCLOUD2_TYPE)
+    assert pc.width == 5 and [f.name for f in pc.fields][3:] == ["label", "certainty"]
+    rec = np.frombuffer(bytes(pc.data), dtype=cdr._CLOUD_DTYPE)
+    assert rec["label"].tolist() == [0, 0, -1, 1, 2] and np.allclose(rec["certainty"], 0.8)
     for e in subs:
         e.undeclare()
     op.close()

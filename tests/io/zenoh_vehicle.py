@@ -71,6 +71,12 @@ async def main(a: argparse.Namespace) -> None:
     bus.publish(
         T.MAP_POINTS, m.MapPoints(clock.now_ns(), "map", np.arange(3), np.arange(9.0).reshape(3, 3))
     )
+    # the labelled map of section 16.2: what the map query answers before slam/map_points
+    from usm_autonomy.perception.semantic_node import SEMANTIC_CLOUD
+
+    bus.publish(SEMANTIC_CLOUD, m.MapPoints(
+        clock.now_ns(), "map", np.arange(5), np.arange(15.0).reshape(5, 3),
+        labels=np.array([0, 0, -1, 1, 2]), certainty=np.full(5, 0.8)))
     bus.publish(T.HEALTH, m.Health(clock.now_ns(), "slam", m.HealthLevel.OK, "tracking"))
     print("READY", bridge.zid, flush=True)
 

@@ -292,7 +292,7 @@ class Bus:
         return last
 
     def topics(self) -> list[Topic[Any]]:
-        return [st.topic for st in self._topics.values()]
+        return [st.topic for st in self._topics.copy().values()]  # copy: safe from any thread
 
     def stats(self) -> list[TopicStats]:
         """Per-topic introspection; rates are averaged since the previous call (>= 0.5 s)."""

@@ -471,7 +471,7 @@ class ZenohBridge(Node):
                     encoding=zenoh.Encoding.APPLICATION_JSON,
                 )
             else:
-                mp = self.ctx.bus.latest(T.MAP_POINTS)
+                mp = self._map_snapshot()
                 if mp is None:
                     query.reply_err(b'{"reason": "no map yet"}')
                 else:
@@ -481,6 +481,19 @@ class ZenohBridge(Node):
             log.debug("query %s not answered: %s", kind, exc)
         finally:
             query.drop()
+
+    #: what the map query answers, best first: the labelled maps of section 16.2 (on SLAM map
+    #: points, or the pipe observer's), then the SLAM node's latest keyframe points
+    MAP_TOPICS = ("perception/semantic_map", "inspection/semantic_map", T.MAP_POINTS.name)
+
+    def _map_snapshot(self) -> Any:
+        by_name = {t.name: t for t in self.ctx.bus.topics()}
+        for name in self.MAP_TOPICS:
+            topic = by_name.get(name)
+            mp = self.ctx.bus.latest(topic) if topic is not None else None
+            if mp is not None:
+                return mp
+        return None
 
     def _on_command(self, query: Any) -> None:  # Zenoh thread: cheap checks, then hand over
         handler = self.commands
