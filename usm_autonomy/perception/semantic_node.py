@@ -78,6 +78,7 @@ class SemanticMapNode(Node):
         self.voter = KeyframeVoter(K, hw, **voter)
         self.frame_id = frame_id
         self._state_sub = ctx.bus.subscribe(SLAM_STATE)
+        self._lock = asyncio.Lock()
         self.maps = 1
         self._kf_sub = ctx.bus.subscribe(KEYFRAME)
         self._pts_sub = ctx.bus.subscribe(MAP_POINTS)
@@ -100,16 +101,18 @@ class SemanticMapNode(Node):
         async for st in self._state_sub:
             if st.status is SlamStatus.INITIALISING and self.voter.n_keyframes:
                 # SLAM started a new map in a new frame: so does the semantic map
-                K, hw, kw = self._voter_args
-                self.voter = KeyframeVoter(K, hw, **kw)
-                self.maps += 1
-                for t in [t for t in self._waiting if t < st.t_ns]:
-                    del self._waiting[t]
+                async with self._lock:
+                    K, hw, kw = self._voter_args
+                    self.voter = KeyframeVoter(K, hw, **kw)
+                    self.maps += 1
+                    for t in [t for t in self._waiting if t < st.t_ns]:
+                        del self._waiting[t]
                 self.log.info("SLAM started a new map: semantic map %d", self.maps)
 
     async def _collect_points(self) -> None:
         async for msg in self._pts_sub:
-            self.voter.add_points(msg.ids, msg.p_m)
+            async with self._lock:  # the voter is changed in a worker thread, one job at a time
+                await self.ctx.workers.run(self.voter.add_points, msg.ids, msg.p_m)
 
     async def _collect_detections(self) -> None:
         async for msg in self._det_sub:
@@ -130,26 +133,34 @@ class SemanticMapNode(Node):
             for t in tasks:
                 t.cancel()
 
-    async def _process(self) -> None:
+    def _keyframe_step(self, kf: Keyframe, det: Detections
+                       ) -> tuple[MapPoints, PipeAxisEstimate | None]:
+        """Vote one keyframe, then the labelled cloud and the axis (worker thread)."""
         v = self.voter
+        hw = None if kf.image is None else (int(kf.image.shape[0]), int(kf.image.shape[1]))
+        v.add_keyframe(kf.kf_id, kf.T_map_cam, kf.point_ids, DetectionSet.from_message(det), hw)
+        cloud = v.map.to_message(kf.t_ns, self.frame_id)
+        fit = v.fit_axis()
+        if fit is None:
+            return cloud, None
+        ax, n = fit
+        return cloud, PipeAxisEstimate(kf.t_ns, self.frame_id, ax.polyline_m, ax.sigma_m,
+                                       ax.direction, ax.direction_sigma_rad, n,
+                                       int(ax.inliers.sum()), ax.rmse_m)
+
+    async def _process(self) -> None:
         for kf, det in self._match():
             try:
-                hw = None if kf.image is None else (int(kf.image.shape[0]),
-                                                    int(kf.image.shape[1]))
-                v.add_keyframe(kf.kf_id, kf.T_map_cam, kf.point_ids,
-                               DetectionSet.from_message(det), hw)
-                self.keyframes += 1
-                self.ctx.bus.publish(SEMANTIC_CLOUD, v.map.to_message(kf.t_ns, self.frame_id))
-                fit = await self.ctx.workers.run(v.fit_axis)
+                async with self._lock:
+                    cloud, axis = await self.ctx.workers.run(self._keyframe_step, kf, det)
             except Exception as exc:  # a bad keyframe must not stop the map
                 self.report(HealthLevel.DEGRADED, f"keyframe {kf.kf_id}: {exc}")
                 continue
-            if fit is not None:
-                ax, n = fit
+            self.keyframes += 1
+            self.ctx.bus.publish(SEMANTIC_CLOUD, cloud)
+            if axis is not None:
                 self.axes += 1
-                self.ctx.bus.publish(PIPE_AXIS, PipeAxisEstimate(
-                    kf.t_ns, self.frame_id, ax.polyline_m, ax.sigma_m, ax.direction,
-                    ax.direction_sigma_rad, n, int(ax.inliers.sum()), ax.rmse_m))
+                self.ctx.bus.publish(PIPE_AXIS, axis)
 
 
 def semantic_nodes(cfg: Any, ctx: NodeContext) -> list[Node]:
