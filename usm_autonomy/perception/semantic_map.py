@@ -231,18 +231,31 @@ def fit_pipe_axis(
     def residual(c: FloatArray, d: FloatArray) -> FloatArray:
         return np.abs(_line_dist(p, c, d) - r0) if radius_m is not None else _line_dist(p, c, d)
 
-    # hypotheses: the line through two points; for a shell, inliers lie within r + tol of it
+    # hypotheses: the line through two distinct points; for a shell, inliers lie within
+    # r + tol of it. Scored in blocks (all points against a block of lines at once).
     tol_h = inlier_tol_m + 2.0 * r0
     best = np.zeros(len(p), bool)
-    for _ in range(iterations):
-        i, j = rng.choice(len(p), 2, replace=False)
+    n_best = 0
+    i_all = rng.integers(0, len(p), iterations)
+    j_all = (i_all + rng.integers(1, len(p), iterations)) % len(p)
+    block = max(1, 20_000 // len(p))
+    for b0 in range(0, iterations, block):
+        i, j = i_all[b0:b0 + block], j_all[b0:b0 + block]
         d = p[j] - p[i]
-        n = np.linalg.norm(d)
-        if n < 1e-6:
+        n = np.linalg.norm(d, axis=1)
+        ok = n >= 1e-6
+        if not ok.any():
             continue
-        inl = _line_dist(p, p[i], d / n) < tol_h
-        if inl.sum() > best.sum():
-            best = inl
+        i, d = i[ok], d[ok] / n[ok, None]
+        r = p[None, :, :] - p[i][:, None, :]  # (H, N, 3)
+        along = np.einsum("hnk,hk->hn", r, d)
+        dist2 = np.einsum("hnk,hnk->hn", r, r) - along**2
+        inl = dist2 < tol_h**2
+        counts = inl.sum(axis=1)
+        h = int(np.argmax(counts))
+        if counts[h] > n_best:
+            n_best = int(counts[h])
+            best = inl[h]
     if best.sum() < min_inliers:
         raise ValueError(f"RANSAC found only {int(best.sum())} inliers (< {min_inliers})")
     c_axis = p[best].mean(axis=0)
