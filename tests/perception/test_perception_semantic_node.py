@@ -24,16 +24,22 @@ async def _settle(bus: Bus, n: int = 20) -> None:
         await asyncio.sleep(0.005)
 
 
-async def test_keyframes_vote_map_points_and_the_axis_is_published() -> None:
-    rng = np.random.default_rng(11)
-    pts, is_pipe, ids = _scene(rng)
+async def _running_node() -> tuple[Bus, WorkerPool, SemanticMapNode, asyncio.Task[None]]:
+    """A semantic map node on a fresh bus, running."""
     bus = Bus()
     workers = WorkerPool(1)
     node = SemanticMapNode(NodeContext(bus=bus, clock=SimClock(), workers=workers), K, HW)
-    cloud_sub = bus.subscribe(SEMANTIC_CLOUD)
-    axis_sub = bus.subscribe(PIPE_AXIS)
     task = asyncio.create_task(node.run())
     await asyncio.sleep(0)
+    return bus, workers, node, task
+
+
+async def test_keyframes_vote_map_points_and_the_axis_is_published() -> None:
+    rng = np.random.default_rng(11)
+    pts, is_pipe, ids = _scene(rng)
+    bus, workers, node, task = await _running_node()
+    cloud_sub = bus.subscribe(SEMANTIC_CLOUD)
+    axis_sub = bus.subscribe(PIPE_AXIS)
     known = np.zeros(len(pts), bool)
     try:
         for k, s in enumerate(np.linspace(-7, 7, 15)):
@@ -112,11 +118,7 @@ async def test_a_new_slam_map_starts_a_new_semantic_map() -> None:
 
     rng = np.random.default_rng(3)
     pts, is_pipe, ids = _scene(rng)
-    bus = Bus()
-    workers = WorkerPool(1)
-    node = SemanticMapNode(NodeContext(bus=bus, clock=SimClock(), workers=workers), K, HW)
-    task = asyncio.create_task(node.run())
-    await asyncio.sleep(0)
+    bus, workers, node, task = await _running_node()
     try:
         T = _down_camera(0.0, 0.0)
         bus.publish(SLAM_STATE, SlamState(900, SlamStatus.INITIALISING, "map started"))

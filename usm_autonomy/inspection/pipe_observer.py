@@ -32,17 +32,15 @@ from usm_autonomy.core.node import Node, NodeContext
 from usm_autonomy.core.topics import DETECTIONS
 from usm_autonomy.inspection.pipe_follow import voxel_keys
 from usm_autonomy.inspection.topics import PIPE_POINTS, SEMANTIC_MAP, PipePoints
-from usm_autonomy.perception.detector import DetectionSet
+from usm_autonomy.perception.detector import PIPE_CLASSES, DetectionSet
 from usm_autonomy.perception.semantic_map import SemanticMap
 
-__all__ = ["PIPE_CLASSES", "backproject", "in_view", "LabelledCloud", "FrameVoter",
+__all__ = ["backproject", "in_view", "LabelledCloud", "FrameVoter",
            "PipeObserverNode"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-#: classes that lie on the pipe axis: pipe segment and junction/bend
-PIPE_CLASSES = (0, 1)
 
 
 def backproject(depth_m: npt.ArrayLike, T_w_cam: FloatArray, K: FloatArray, stride: int = 8,
@@ -172,10 +170,8 @@ class FrameVoter:
         if (~known).any():
             for k in self._order[:-1]:
                 self.map.vote(k, keys[~known])
-        ids, pts, label, cert = self.map.labels()
-        pipe = np.isin(label, PIPE_CLASSES) & (cert >= self.min_certainty)
-        seen = np.isin(ids, keys)
-        return pts[pipe & seen]
+        ids, pts = self.map.labelled_points(PIPE_CLASSES, self.min_certainty)
+        return pts[np.isin(ids, keys)]
 
 
 def _K(cam: object, hw: tuple[int, int]) -> FloatArray:

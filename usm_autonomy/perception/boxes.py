@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from usm_autonomy.perception.preprocess import area_resize
+from usm_autonomy.perception.preprocess import area_resize, letterbox_size
 
 __all__ = ["iou_matrix", "nms", "Letterbox", "letterbox", "clip_boxes"]
 
@@ -107,13 +107,11 @@ def letterbox(
     ``dst_hw``."""
     h, w = image.shape[:2]
     dh, dw = dst_hw
-    scale = min(dh / h, dw / w)
-    nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
+    scale, nh, nw, pad_y, pad_x = letterbox_size((h, w), dst_hw)
     if scale < 1:  # area resampling (OpenCV's INTER_AREA, ~4x faster for this factor)
         resized = area_resize(image, (nh, nw))
     else:
         resized = np.asarray(cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR), np.uint8)
-    pad_y, pad_x = (dh - nh) // 2, (dw - nw) // 2
     out = np.full((dh, dw) + image.shape[2:], pad_value, dtype=np.uint8)
     out[pad_y:pad_y + nh, pad_x:pad_x + nw] = resized
     return out, Letterbox(scale, float(pad_x), float(pad_y), (h, w), (dh, dw))

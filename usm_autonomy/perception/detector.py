@@ -20,6 +20,7 @@ from usm_autonomy.core.messages import Detections
 __all__ = [
     "CLASS_NAMES",
     "NO_CLASS",
+    "PIPE_CLASSES",
     "ImageError",
     "DetectionSet",
     "Detector",
@@ -31,6 +32,8 @@ __all__ = [
 CLASS_NAMES: tuple[str, ...] = ("pipe", "junction", "dock")
 #: label of a map point or pixel without a class
 NO_CLASS = -1
+#: classes on the pipe axis: pipe segment and junction/bend
+PIPE_CLASSES: tuple[int, ...] = (0, 1)
 
 MIN_SIDE_PX = 8
 MAX_SIDE_PX = 8192

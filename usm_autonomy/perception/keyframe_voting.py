@@ -15,13 +15,10 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from usm_autonomy.perception.detector import DetectionSet
+from usm_autonomy.perception.detector import PIPE_CLASSES, DetectionSet
 from usm_autonomy.perception.semantic_map import PipeAxis, SemanticMap, fit_pipe_axis
 
-__all__ = ["PIPE_CLASSES", "KeyframeVoter"]
-
-#: classes on the pipe axis: pipe segment and junction/bend (``detector.CLASS_NAMES``)
-PIPE_CLASSES = (0, 1)
+__all__ = ["KeyframeVoter"]
 
 
 class KeyframeVoter:
@@ -70,14 +67,13 @@ class KeyframeVoter:
     def pipe_points(self, recent_keyframes: int | None = None) -> npt.NDArray[np.float64]:
         """Pipe-labelled points at least ``min_certainty_percent`` certain; with
         ``recent_keyframes`` only those the last that many keyframes observe."""
-        ids, p, label, cert = self.map.labels()
-        pipe = np.isin(label, PIPE_CLASSES) & (cert >= self.min_certainty)
+        ids, p = self.map.labelled_points(PIPE_CLASSES, self.min_certainty)
         if recent_keyframes is not None:
             recent = self._window[-recent_keyframes:]
             seen = (np.unique(np.concatenate([w[1] for w in recent])) if recent
                     else np.zeros(0, np.int64))
-            pipe &= np.isin(ids, seen)
-        return p[pipe]
+            p = p[np.isin(ids, seen)]
+        return p
 
     def fit_axis(self) -> tuple[PipeAxis, int] | None:
         """RANSAC pipe axis of the points the recent keyframes observe, with the number of

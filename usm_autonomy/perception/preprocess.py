@@ -21,7 +21,18 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["area_taps", "area_resize", "letterbox_blob"]
+__all__ = ["letterbox_size", "area_taps", "area_resize", "letterbox_blob"]
+
+def letterbox_size(src_hw: tuple[int, int], dst_hw: tuple[int, int]
+                   ) -> tuple[float, int, int, int, int]:
+    """Letterbox geometry: scale (aspect kept), resized size (nh, nw) and the centred padding
+    (pad_y, pad_x) that fit an image of ``src_hw`` into ``dst_hw``."""
+    h, w = src_hw
+    dh, dw = dst_hw
+    scale = min(dh / h, dw / w)
+    nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
+    return scale, nh, nw, (dh - nh) // 2, (dw - nw) // 2
+
 
 MAX_SHRINK = 8.0  # largest shrink factor per axis
 
@@ -126,12 +137,9 @@ def letterbox_blob(
     """The network blob of a BGR image letterboxed (aspect kept, centred, padded with
     ``pad_value``) to ``dst_hw`` by area resampling, with its scale and padding (x, y); None
     when the image is not shrunk (the caller then enlarges it the usual way)."""
-    h, w = image_bgr.shape[:2]
-    dh, dw = dst_hw
-    scale = min(dh / h, dw / w)
+    scale, nh, nw, pad_y, pad_x = letterbox_size(
+        (image_bgr.shape[0], image_bgr.shape[1]), dst_hw)
     if scale >= 1.0 or image_bgr.ndim != 3 or image_bgr.shape[2] != 3:
         return None
-    nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
     small = area_resize(image_bgr, (nh, nw))
-    pad_y, pad_x = (dh - nh) // 2, (dw - nw) // 2
-    return _blob(small, dh, dw, pad_y, pad_x, pad_value), scale, pad_x, pad_y
+    return _blob(small, dst_hw[0], dst_hw[1], pad_y, pad_x, pad_value), scale, pad_x, pad_y

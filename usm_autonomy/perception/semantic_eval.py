@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 from usm_autonomy.core.messages import SlamStatus
-from usm_autonomy.inspection.pipe_observer import PIPE_CLASSES, FrameVoter
-from usm_autonomy.perception.detector import DetectionSet
+from usm_autonomy.inspection.pipe_observer import FrameVoter
+from usm_autonomy.perception.detector import PIPE_CLASSES, DetectionSet
 from usm_autonomy.perception.keyframe_voting import KeyframeVoter
 from usm_autonomy.perception.onnx_detector import OnnxDetector
 from usm_autonomy.perception.semantic_map import fit_pipe_axis
@@ -157,8 +157,7 @@ def survey(n_frames: int, boxes: str = "detector", points: str = "depth",
     out: dict[str, float] = {"frames": float(n_frames)}
     cam_xy = np.array([T[:2, 3] for T in poses])
     if odo is None:
-        _, pts, label, cert = depth_voter.map.labels()
-        pipe = pts[np.isin(label, PIPE_CLASSES) & (cert >= depth_voter.min_certainty)]
+        pipe = depth_voter.map.labelled_points(PIPE_CLASSES, depth_voter.min_certainty)[1]
     else:
         odo.mapper.join()
         if segments:  # the current map's points at their final (bundle-adjusted) positions

@@ -154,6 +154,14 @@ class SemanticMap:
         """Vote counters of one point: classes 0..C-1, then "no class"."""
         return self._points[int(point_id)].votes.copy()
 
+    def labelled_points(self, classes: tuple[int, ...], min_certainty_percent: float
+                        ) -> tuple[IntArray, FloatArray]:
+        """``(ids, p_m)`` of the points labelled one of ``classes`` with at least that
+        certainty."""
+        ids, p, label, cert = self.labels()
+        keep = np.isin(label, classes) & (cert >= min_certainty_percent)
+        return ids[keep], p[keep]
+
     def labels(self) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
         """``(ids, p_m, label, certainty_percent)``; label -1 = no class (or no votes)."""
         ids = np.fromiter(self._points, np.int64, len(self._points))
